@@ -1,0 +1,142 @@
+"""Behaviour learning, the RSSM, gradient routing and one training step of the agent, on fake batches."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from tpc_core import behavior
+from tpc_core.agent import Agent
+from tpc_core.config import make_config
+from tpc_core.rssm import RSSM
+
+
+def _paper_v_lambda(reward, value, gamma, lam):
+    """Paper eq. 8 by its definition: lambda-weighted n-step returns V_N^k, horizon L = len(value) - 1."""
+    L = value.shape[0] - 1
+    out = []
+    for tau in range(L):
+        def v_n(k):
+            h = min(tau + k, L)
+            return sum(gamma ** (n - tau) * reward[n] for n in range(tau, h)) + gamma ** (h - tau) * value[h]
+        m = L - tau
+        out.append((1 - lam) * sum(lam ** (n - 1) * v_n(n) for n in range(1, m)) + lam ** (m - 1) * v_n(m))
+    return torch.stack(out)
+
+
+def test_lambda_return_equals_paper_definition():
+    g = torch.Generator().manual_seed(1)
+    reward, value = torch.randn(15, 3, generator=g), torch.randn(15, 3, generator=g)
+    ours = behavior.lambda_return(reward[:-1], value[1:], value[-1], 0.99, 0.95)
+    torch.testing.assert_close(ours, _paper_v_lambda(reward, value, 0.99, 0.95))
+    # lambda = 0 is the one-step TD target, lambda = 1 the discounted sum bootstrapped at the end
+    torch.testing.assert_close(behavior.lambda_return(reward[:-1], value[1:], value[-1], 0.9, 0.0),
+                               reward[:-1] + 0.9 * value[1:])
+
+
+def test_dynamics_smoothing_noise_has_prior_std_and_no_gradient():
+    torch.manual_seed(0)
+    rssm = RSSM(code_dim=4, deter_dim=8, hidden=8, action_dim=1, embed_dim=6, smoothing=True)
+    code = torch.randn(3, 4096, 4, requires_grad=True)
+    states = rssm.observe(code, torch.zeros(3, 4096, 1))
+    eps = states.feed - states.code
+    torch.testing.assert_close(eps.std(1), states.prior_std.mean(1), atol=0.05, rtol=0.05)
+    # sg(sigma^2): the noise scale carries no gradient into the prior network
+    grads = torch.autograd.grad(states.feed.sum(), list(rssm.prior_net.parameters()), allow_unused=True)
+    assert all(g is None for g in grads)
+    off = RSSM(4, 8, 8, 1, 6, smoothing=False).observe(code, torch.zeros(3, 4096, 1))
+    assert torch.equal(off.feed, off.code)
+
+
+def _batch(cfg, action_dim=1, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    B, T = cfg.train.batch, cfg.train.seq_len
+    return {"obs": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=g),
+            "action": torch.rand(B, T, action_dim, generator=g) * 2 - 1,
+            "reward": torch.rand(B, T, generator=g)}
+
+
+def _grads(module):
+    return [p.grad for p in module.parameters()]
+
+
+@pytest.mark.parametrize("method", ["tpc", "spc", "unstable_tpc", "tpc_no_smoothing", "tpc_separate_reward"])
+def test_train_step_updates_and_logs_every_term(method):
+    torch.manual_seed(0)
+    cfg = make_config("debug", method)
+    agent = Agent(cfg, 1, device="cpu")
+    before = {k: v.clone() for k, v in agent.state_dict().items()}
+    metrics = agent.train_step(_batch(cfg))
+    assert {f"term/{k}" for k in cfg.objective.scales} <= set(metrics)
+    assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
+    changed = {k.split(".")[0] for k, v in agent.state_dict().items() if not torch.equal(v, before[k])}
+    assert {"wm", "actor", "value"} <= changed
+    assert agent.updates == 1 and agent.skipped_updates == 0
+
+
+def test_actor_gradients_flow_through_dynamics_but_do_not_update_model():
+    torch.manual_seed(0)
+    cfg = make_config("debug", "tpc")
+    agent = Agent(cfg, 1, device="cpu")
+    _, _, out = agent.model_loss(_batch(cfg))
+    start = out.states.map(lambda x: x.detach().flatten(0, 1))
+    from tpc_core.agent import frozen
+
+    with frozen(agent.wm, agent.value):
+        _, _, returns, _ = agent.imagine_returns(start)
+        behavior.actor_loss(returns).backward()
+    assert all(g is None for g in _grads(agent.wm))
+    assert any(g is not None and g.abs().sum() > 0 for g in _grads(agent.actor))
+    # the first action reaches the rewards only through the dynamics: its gradient must be non-zero
+    first = []
+
+    def policy(state):
+        action = agent.actor(state.feat()).rsample()
+        if not first:
+            action.retain_grad()
+            first.append(action)
+        return action
+
+    states, _ = agent.wm.rssm.imagine(start, policy, 3)
+    agent.wm.reward_mean(states.feat()).sum().backward()
+    assert first[0].grad.abs().sum() > 0
+
+
+def test_separate_reward_gives_no_reward_gradient_to_encoder():
+    torch.manual_seed(0)
+    cfg = make_config("debug", "tpc_separate_reward")
+    agent = Agent(cfg, 1, device="cpu")
+    _, terms, _ = agent.model_loss(_batch(cfg))
+    terms["reward"].backward()
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.wm.encoder.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.wm.reward.parameters())
+    agent.zero_grad()
+    cfg2 = make_config("debug", "tpc")
+    agent2 = Agent(cfg2, 1, device="cpu")
+    _, terms2, _ = agent2.model_loss(_batch(cfg2))
+    terms2["reward"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent2.wm.encoder.parameters())
+
+
+def test_non_finite_loss_skips_update_with_warning():
+    torch.manual_seed(0)
+    cfg = make_config("debug", "tpc")
+    agent = Agent(cfg, 1, device="cpu")
+    batch = _batch(cfg)
+    batch["reward"][0, 0] = float("nan")
+    before = {k: v.clone() for k, v in agent.wm.state_dict().items()}
+    with pytest.warns(RuntimeWarning, match="non-finite"):
+        agent.train_step(batch)
+    assert agent.skipped_updates == 1
+    assert all(torch.equal(v, before[k]) for k, v in agent.wm.state_dict().items())
+
+
+def test_act_returns_bounded_actions_and_recurrent_state():
+    torch.manual_seed(0)
+    agent = Agent(make_config("debug", "tpc"), 2, device="cpu")
+    obs = torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8)
+    action, state, latent = agent.act(obs, explore=True)
+    assert action.shape == (3, 2) and action.abs().max() <= 1
+    action2, _, _ = agent.act(obs, state, explore=False)
+    action3, _, _ = agent.act(obs, state, explore=False)
+    torch.testing.assert_close(action2, action3)  # the mode policy is deterministic

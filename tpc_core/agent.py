@@ -1,0 +1,225 @@
+"""The agent: world model (encoder + RSSM + heads) and behaviour (actor, value), one ``train_step``,
+and ``act`` / ``imagine`` for rollouts and analysis."""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import warnings
+from collections.abc import Iterator
+
+import torch
+from torch import nn
+
+from . import behavior
+from .config import Config
+from .nets import Actor, ConvDecoder, ConvEncoder, mlp, preprocess
+from .objectives import OBJECTIVES, ModelOutput, effective_scales
+from .rssm import RSSM, Latent
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` picks CUDA when available."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' requested but torch.cuda.is_available() is False")
+    return torch.device(name)
+
+
+@contextlib.contextmanager
+def frozen(*modules: nn.Module) -> Iterator[None]:
+    """Stop parameter gradients of ``modules`` (activations still carry gradients through them)."""
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class WorldModel(nn.Module):
+    """Encoder, RSSM, reward head, and the objective's extra parts (Dreamer's decoder, CVRL's critic W)."""
+
+    def __init__(self, cfg: Config, action_dim: int):
+        super().__init__()
+        m, o = cfg.model, cfg.objective
+        self.cfg = cfg
+        self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
+        self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
+                         o.posterior, m.min_std, o.smoothing)
+        self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, 1)
+        self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
+        self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
+                         if o.name == "cvrl" else None)
+        channels_last = cfg.train.precision != "fp32"
+        self.encoder.channels_last = channels_last
+        if self.decoder is not None:
+            self.decoder.channels_last = channels_last
+        if channels_last:
+            self.to(memory_format=torch.channels_last)
+
+    def conv_autocast(self) -> contextlib.AbstractContextManager:
+        """bf16 autocast for the conv nets unless the precision is fp32."""
+        if self.cfg.train.precision == "fp32":
+            return contextlib.nullcontext()
+        device = next(self.parameters()).device.type
+        return torch.autocast(device, dtype=torch.bfloat16)
+
+    def embed(self, image: torch.Tensor) -> torch.Tensor:
+        with self.conv_autocast():
+            return self.encoder(image).float()
+
+    def obs_input(self, embed: torch.Tensor) -> torch.Tensor:
+        """What the posterior consumes: the code E(o_t) (deterministic) or the embedding (stochastic)."""
+        return self.rssm.encode_code(embed) if self.rssm.posterior == "deterministic" else embed
+
+    def decode(self, feat: torch.Tensor) -> torch.Tensor:
+        with self.conv_autocast():
+            return self.decoder(feat).float()
+
+    def reward_mean(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.reward(feat).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
+        """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
+        image = preprocess(obs)
+        embed = self.embed(image)
+        states = self.rssm.observe(self.obs_input(embed), action)
+        feat = states.feat()
+        if not self.cfg.objective.reward_grad_to_encoder:
+            feat = feat.detach()  # separate reward model: no reward gradient into encoder or dynamics
+        return ModelOutput(states, embed, image, reward, self.reward_mean(feat),
+                           decode=self.decode if self.decoder is not None else None, bilinear=self.bilinear)
+
+
+class Agent(nn.Module):
+    """World model + actor + value (+ target value), their optimisers, and the update rule."""
+
+    def __init__(self, cfg: Config, action_dim: int, device: torch.device | str | None = None):
+        super().__init__()
+        self.cfg, self.action_dim = cfg, action_dim
+        m, t = cfg.model, cfg.train
+        self.wm = WorldModel(cfg, action_dim)
+        feat = self.wm.rssm.feat_dim
+        self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)
+        self.value = mlp(feat, m.units, m.value_layers, 1)
+        self.target_value = copy.deepcopy(self.value).requires_grad_(False)
+        self.to(resolve_device(t.device) if device is None else device)
+        adam = dict(eps=t.adam_eps)
+        self.optims = {
+            "model": torch.optim.Adam(self.wm.parameters(), lr=t.model_lr, **adam),
+            "actor": torch.optim.Adam(self.actor.parameters(), lr=t.actor_lr, **adam),
+            "value": torch.optim.Adam(self.value.parameters(), lr=t.value_lr, **adam),
+        }
+        self.updates = 0
+        self.skipped_updates = 0
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # ------------------------------------------------------------------------------------ learning
+    def _optimize(self, name: str, loss: torch.Tensor, params: list[nn.Parameter]) -> tuple[float, bool]:
+        """Backward, clip, step one optimiser; skips the step when the loss or the gradient is non-finite."""
+        opt = self.optims[name]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.train.grad_clip)
+        if not (torch.isfinite(loss) and torch.isfinite(norm)):
+            opt.zero_grad(set_to_none=True)
+            return float(norm), False
+        opt.step()
+        return float(norm), True
+
+    def model_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor],
+                                                                   ModelOutput]:
+        """Weighted objective of one batch: ``loss = -sum_k scale_k * term_k`` (terms maximised)."""
+        obs, action, reward = (batch[k].transpose(0, 1) for k in ("obs", "action", "reward"))
+        out = self.wm(obs, action, reward)
+        terms = OBJECTIVES[self.cfg.objective.name](out, self.cfg.objective)
+        scales = effective_scales(self.cfg.objective, self.updates)
+        if terms.keys() != scales.keys():
+            raise KeyError(f"objective terms {sorted(terms)} do not match scales {sorted(scales)}")
+        loss = -sum(scales[k] * v for k, v in terms.items())
+        return loss, terms, out
+
+    def imagine_returns(self, start: Latent) -> tuple[Latent, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Imagine H steps with the actor from ``start`` (N, ...); returns states, actions, lambda-returns
+        (H-1, N) and the value targets' network outputs. Gradients reach the actor through the dynamics."""
+        b = self.cfg.behavior
+        states, actions = self.wm.rssm.imagine(start, lambda s: self.actor(s.feat()).rsample(), b.horizon)
+        feat = states.feat()
+        reward = self.wm.reward_mean(feat)
+        critic = self.target_value if b.target_every else self.value
+        value = critic(feat).squeeze(-1)
+        returns = behavior.lambda_return(reward[:-1], value[1:], value[-1], b.gamma, b.lam)  # (H-1, N)
+        return states, actions, returns, reward
+
+    def train_step(self, batch: dict[str, torch.Tensor], behave: bool = True) -> dict[str, float]:
+        """One world-model update and (unless ``behave`` is False) one actor and one value update."""
+        metrics: dict[str, float] = {}
+        loss, terms, out = self.model_loss(batch)
+        metrics.update({f"term/{k}": float(v.detach()) for k, v in terms.items()})
+        metrics["loss/model"] = float(loss.detach())
+        metrics["grad_norm/model"], ok = self._optimize("model", loss, list(self.wm.parameters()))
+        skipped = not ok
+        if behave:
+            b = self.cfg.behavior
+            start = out.states.map(lambda x: x.detach().flatten(0, 1))
+            if b.start_states and b.start_states < start.deter.shape[0]:
+                idx = torch.randperm(start.deter.shape[0], device=start.deter.device)[: b.start_states]
+                start = start.map(lambda x: x[idx])
+            with frozen(self.wm, self.value):
+                states, _, returns, reward = self.imagine_returns(start)
+                weights = behavior.discount_weights(returns.shape[0], b.gamma, returns) if b.discount_weight else None
+                a_loss = behavior.actor_loss(returns, weights)
+            metrics["grad_norm/actor"], ok = self._optimize("actor", a_loss, list(self.actor.parameters()))
+            skipped |= not ok
+            value = self.value(states.feat().detach()[:-1]).squeeze(-1)
+            v_loss = behavior.value_loss(value, returns, weights)
+            metrics["grad_norm/value"], ok = self._optimize("value", v_loss, list(self.value.parameters()))
+            skipped |= not ok
+            metrics.update({"loss/actor": float(a_loss.detach()), "loss/value": float(v_loss.detach()),
+                            "imagine/reward": float(reward.detach().mean()),
+                            "imagine/return": float(returns.detach().mean())})
+            if b.target_every and (self.updates + 1) % b.target_every == 0:
+                self.target_value.load_state_dict(self.value.state_dict())
+        s = out.states.map(torch.Tensor.detach)
+        metrics.update({"latent/code_std": float(s.code.std((0, 1)).mean()),
+                        "latent/prior_std": float(s.prior_std.mean())})
+        if skipped:
+            self.skipped_updates += 1
+            warnings.warn(f"non-finite loss or gradient at update {self.updates}: step skipped "
+                          f"({self.skipped_updates} so far)", RuntimeWarning, stacklevel=2)
+        metrics["skipped_updates"] = float(self.skipped_updates)
+        self.updates += 1
+        return metrics
+
+    # ------------------------------------------------------------------------------------ acting
+    def initial_state(self, n: int = 1) -> tuple[Latent, torch.Tensor]:
+        return self.wm.rssm.initial(n, self.device), torch.zeros(n, self.action_dim, device=self.device)
+
+    @torch.no_grad()
+    def observe_step(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor], sample: bool = True
+                     ) -> Latent:
+        """Filter one observation (N, H, W, 3) uint8 given ``(previous latent, previous action)``."""
+        prev, prev_action = state
+        obs_in = self.wm.obs_input(self.wm.embed(preprocess(obs.to(self.device))))
+        return self.wm.rssm.obs_step(prev, prev_action, obs_in, sample=sample, smooth=False)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor] | None = None, explore: bool = False
+            ) -> tuple[torch.Tensor, tuple[Latent, torch.Tensor], Latent]:
+        """Mode action (paper: "the predicted mode action"), plus N(0, expl_noise) noise when exploring.
+
+        Returns the action in [-1, 1] (N, A), the recurrent state for the next call, and the latent.
+        """
+        state = self.initial_state(obs.shape[0]) if state is None else state
+        latent = self.observe_step(obs, state, sample=explore)
+        action = self.actor.mode(latent.feat())
+        if explore and self.cfg.behavior.expl_noise:
+            action = (action + self.cfg.behavior.expl_noise * torch.randn_like(action)).clamp(-1, 1)
+        return action, (latent, action), latent

@@ -1,0 +1,162 @@
+"""Versioned, self-describing checkpoints in one safetensors file; loading never executes code.
+
+Layout: tensors ``agent/<name>`` (weights), ``optim/<opt>/<param index>/<key>`` (Adam moments, for resume),
+``rng/torch``; string metadata ``format``, ``version``, ``config``, ``card``, ``counters``, ``optim``,
+``rng_numpy`` (JSON). A truncated, corrupt or mismatched file raises :class:`CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from .agent import Agent
+from .config import Config, from_dict, to_dict
+
+FORMAT = "tpc-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """The file is not a loadable checkpoint of this project (truncated, corrupt, or mismatched)."""
+
+
+def library_versions() -> dict[str, str]:
+    import mujoco
+
+    versions = {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
+                "mujoco": mujoco.__version__}
+    try:
+        from importlib.metadata import version
+
+        import dm_control  # noqa: F401
+
+        versions["dm_control"] = version("dm-control")
+    except Exception:  # pragma: no cover - informational only
+        pass
+    return versions
+
+
+def save(path: str | os.PathLike, agent: Agent, card: dict[str, Any], counters: dict[str, Any] | None = None,
+         rng: np.random.Generator | None = None, optimizer: bool = True, half: bool = False) -> Path:
+    """Write a checkpoint atomically. ``optimizer=False, half=True`` gives a compact, act-only file.
+
+    Raises ``ValueError`` (and writes nothing) when any weight is non-finite.
+    """
+    path = Path(path)
+    tensors: dict[str, torch.Tensor] = {}
+    for name, value in agent.state_dict().items():
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"refusing to write a non-finite checkpoint: {name} has NaN/Inf")
+        value = value.detach().cpu().contiguous()
+        tensors[f"agent/{name}"] = value.half() if half and value.is_floating_point() else value.clone()
+    meta: dict[str, str] = {
+        "format": FORMAT, "version": str(VERSION), "config": json.dumps(to_dict(agent.cfg)),
+        "card": json.dumps(card), "counters": json.dumps(counters or {}),
+        "action_dim": str(agent.action_dim), "weights_dtype": "float16" if half else "float32",
+    }
+    if optimizer:
+        groups = {}
+        for oname, opt in agent.optims.items():
+            sd = opt.state_dict()
+            groups[oname] = sd["param_groups"]
+            for idx, state in sd["state"].items():
+                for key, value in state.items():
+                    tensors[f"optim/{oname}/{idx}/{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        meta["optim"] = json.dumps(groups)
+    tensors["rng/torch"] = torch.get_rng_state()
+    if rng is not None:
+        meta["rng_numpy"] = json.dumps(rng.bit_generator.state)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+    return path
+
+
+def read(path: str | os.PathLike) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
+    """Metadata and tensors of a checkpoint file, validated for format and version."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {e}") from e
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} file (format={meta.get('format')!r})")
+    if meta.get("version") != str(VERSION):
+        raise CheckpointError(f"{path}: checkpoint format version {meta.get('version')} is not supported "
+                              f"(this code reads version {VERSION})")
+    return meta, tensors
+
+
+def read_card(path: str | os.PathLike) -> dict[str, Any]:
+    """The training card only (cheap: no tensors are read)."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {e}") from e
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} file")
+    return json.loads(meta["card"])
+
+
+def load(path: str | os.PathLike, device: str | torch.device | None = None, resume: bool = False
+         ) -> tuple[Agent, dict[str, Any], dict[str, Any], np.random.Generator | None]:
+    """Rebuild the agent from a checkpoint: ``(agent, card, counters, numpy rng)``.
+
+    ``resume=True`` also restores optimiser moments and RNG states (needs a file saved with optimizer=True).
+    """
+    meta, tensors = read(path)
+    try:
+        cfg: Config = from_dict(json.loads(meta["config"]))
+        card, counters = json.loads(meta["card"]), json.loads(meta["counters"])
+        action_dim = int(meta["action_dim"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
+    agent = Agent(cfg, action_dim, device=device)
+    weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
+               for k, v in tensors.items() if k.startswith("agent/")}
+    try:
+        agent.load_state_dict(weights, strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not match the stored config: {e}") from e
+    agent.updates = int(counters.get("updates", 0))
+    agent.skipped_updates = int(counters.get("skipped_updates", 0))
+    rng = None
+    if resume:
+        if "optim" not in meta:
+            raise CheckpointError(f"{path}: has no optimiser state (an act-only export); cannot resume")
+        groups = json.loads(meta["optim"])
+        for oname, opt in agent.optims.items():
+            state: dict[int, dict[str, torch.Tensor]] = {}
+            prefix = f"optim/{oname}/"
+            for key, value in tensors.items():
+                if key.startswith(prefix):
+                    idx, name = key[len(prefix):].split("/")
+                    state.setdefault(int(idx), {})[name] = value
+            opt.load_state_dict({"state": state, "param_groups": groups[oname]})
+        torch.set_rng_state(tensors["rng/torch"])
+        if "rng_numpy" in meta:
+            rng = np.random.default_rng()
+            rng.bit_generator.state = json.loads(meta["rng_numpy"])
+    return agent, card, counters, rng
+
+
+def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu") -> Agent:
+    """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`)."""
+    agent = load(path, device=device)[0]
+    agent.card = read_card(path)
+    return agent.eval()

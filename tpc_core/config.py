@@ -1,0 +1,237 @@
+"""Configuration: frozen dataclasses, the named methods, and the presets (`paper`, `cpu`, `debug`).
+
+Every field carries its help text in ``metadata["help"]``; :mod:`tpc_core.cli_config` turns the tree into
+command-line flags (``--model.depth 16``, ``--objective.scales.reward 1000``) and back.
+
+Shapes that come from the environment (action size) are constructor arguments of the networks and are never
+written back into the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _f(default: Any, help: str, **kw: Any) -> Any:
+    """A dataclass field with a help string (a dict default becomes a factory)."""
+    if isinstance(default, dict):
+        return field(default_factory=lambda: dict(default), metadata={"help": help, **kw})
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Which environment the agent lives in (see :func:`tpc_core.envs.make_env`)."""
+
+    task: str = _f("cartpole_swingup", "DMC task, e.g. cartpole_swingup, cheetah_run, walker_run.")
+    background: str = _f("none", "Background setting: none | video | random | motion.")
+    image_size: int = _f(64, "Rendered frame height and width in pixels.")
+    action_repeat: int = _f(2, "Physics steps per agent action (rewards are summed).")
+    episode_steps: int = _f(1000, "Environment (physics) steps per episode.")
+    video_dir: str | None = _f(None, "Folder of user videos for the `video` background (default: bundled clips).")
+    mask_mode: str = _f("segmentation", "Background mask: segmentation (exact) | color_key (published code).")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """World model and behaviour networks (REFERENCE.md section 1)."""
+
+    code_dim: int = _f(30, "Size of the latent code s_t (TPC: deterministic E(o_t); Dreamer: stochastic state).")
+    deter_dim: int = _f(200, "GRU units of the RSSM (deterministic state h_t).")
+    hidden: int = _f(200, "Units of the RSSM's input/prior/posterior MLPs and of the encoder's code MLP.")
+    depth: int = _f(32, "Conv depth: channels of the first conv layer (then x2, x4, x8).")
+    units: int = _f(400, "Units of the reward, value and actor MLPs.")
+    reward_layers: int = _f(2, "Hidden layers of the reward head.")
+    value_layers: int = _f(3, "Hidden layers of the value head.")
+    actor_layers: int = _f(4, "Hidden layers of the actor.")
+    min_std: float = _f(0.0, "Added to softplus(std) of the prior (authors' TPC: 0; Dreamer: 0.1).")
+    actor_init_std: float = _f(5.0, "Actor's initial pre-tanh std (Dreamer: 5).")
+    actor_mean_scale: float = _f(5.0, "Actor mean = scale * tanh(x / scale) (Dreamer: 5).")
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """The representation objective: which terms, their coefficients, and the ablation flags.
+
+    ``scales`` names every term the objective returns; the agent asserts that the key sets match.
+    """
+
+    name: str = _f("tpc", "Objective family: tpc | dreamer | cvrl (ablations are flags and scales).")
+    scales: dict[str, float] = _f(
+        {"tpc": 1.0, "consistency": 0.1, "spc": 1.0, "reward": 1.0},
+        "Coefficient of each term (paper: lambda1..lambda4 = tpc, consistency, spc, reward).",
+    )
+    posterior: str = _f("deterministic", "deterministic (TPC: s_t = E(o_t)) | stochastic (Dreamer: q(s|h,e)).")
+    smoothing: bool = _f(True, "Dynamics smoothing: feed s_t + N(0, sg(sigma_t^2)) to the GRU and heads.")
+    reward_grad_to_encoder: bool = _f(True, "False: the reward head learns on detached codes (separate reward).")
+    target_noise: float = _f(0.2, "Std of the fixed noise added to target codes in the InfoNCE terms.")
+    spc_std: float = _f(0.2, "Std of the fixed-variance Gaussian critic of static predictive coding.")
+    warmup: int = _f(5, "Leading time steps of each sequence left out of the temporal terms.")
+    free_nats: float = _f(3.0, "Free nats of the KL term (dreamer, cvrl).")
+    center_norm: float = _f(0.0, "Authors' code only: coefficient of -||mean s||^2 (their value 0.01).")
+    anneal_consistency: bool = _f(False, "Authors' code only: anneal lambda2 from 0.05 to its scale.")
+
+
+@dataclass(frozen=True)
+class BehaviorConfig:
+    """Behaviour learning in imagination (paper section 4)."""
+
+    horizon: int = _f(15, "Imagination horizon H.")
+    gamma: float = _f(0.99, "Discount.")
+    lam: float = _f(0.95, "Lambda of the lambda-return.")
+    target_every: int = _f(100, "Copy the value network to its target every N updates (0: no target net).")
+    start_states: int = _f(0, "Posterior states imagination starts from (0: all B*T of the batch).")
+    discount_weight: bool = _f(False, "Dreamer code: weight actor/value losses by the cumulative discount.")
+    expl_noise: float = _f(0.3, "Std of the Gaussian action noise while collecting.")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, data collection and book-keeping."""
+
+    steps: int = _f(100_000, "Total environment steps (physics steps, counting action repeat).")
+    batch: int = _f(250, "Sequences per batch.")
+    seq_len: int = _f(50, "Steps per sequence.")
+    prefill_episodes: int = _f(5, "Random-action episodes collected before learning.")
+    updates_per_episode: int = _f(100, "Gradient updates after each collected episode (paper: 100 per 1000 steps).")
+    model_lr: float = _f(6e-4, "Adam learning rate of the world model.")
+    actor_lr: float = _f(8e-5, "Adam learning rate of the actor.")
+    value_lr: float = _f(8e-5, "Adam learning rate of the value model.")
+    adam_eps: float = _f(1e-7, "Adam epsilon (Dreamer: 1e-7).")
+    grad_clip: float = _f(100.0, "Gradient-norm clip of each optimiser.")
+    pretrain_updates: int = _f(0, "Authors' code only: world-model-only updates after prefill (theirs: 2000).")
+    eval_every: int = _f(10_000, "Evaluate every N environment steps.")
+    eval_episodes: int = _f(1, "Episodes per evaluation (paper: 1).")
+    checkpoint_every: int = _f(1, "Write the resumable checkpoint every N collected episodes.")
+    precision: str = _f("bf16-conv", "fp32 | bf16-conv (bf16 autocast + channels_last on conv nets) | bf16.")
+    device: str = _f("auto", "auto (cuda if available) | cpu | cuda.")
+    threads: int = _f(0, "torch CPU threads (0: torch default).")
+    seed: int = _f(0, "Seed of networks, replay sampling and the environments.")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a run needs; stored whole in every checkpoint."""
+
+    preset: str = _f("cpu", "Name of the preset these values started from.")
+    method: str = _f("tpc", "Name of the method (see METHODS).")
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+# ---------------------------------------------------------------------------------------------- methods
+_TPC_SCALES = {"tpc": 1.0, "consistency": 0.1, "spc": 1.0, "reward": 1.0}
+
+#: Each method is a set of objective fields; ablations differ from ``tpc`` only in a scale or a flag.
+METHODS: dict[str, dict[str, Any]] = {
+    "tpc": dict(name="tpc", scales=_TPC_SCALES),
+    # SPC ablation (paper 5.3): the temporal InfoNCE switched off; consistency still trains the prior.
+    "spc": dict(name="tpc", scales={**_TPC_SCALES, "tpc": 0.0}),
+    # Unstable-TPC (paper 5.3): no static predictive coding, so nothing stops the map from collapsing.
+    "unstable_tpc": dict(name="tpc", scales={**_TPC_SCALES, "spc": 0.0}),
+    "tpc_no_smoothing": dict(name="tpc", scales=_TPC_SCALES, smoothing=False),
+    "tpc_separate_reward": dict(name="tpc", scales=_TPC_SCALES, reward_grad_to_encoder=False),
+    # Dreamer (Hafner et al. 2020): reconstruction + KL with free nats + reward, stochastic posterior.
+    "dreamer": dict(name="dreamer", scales={"recon": 1.0, "kl": 1.0, "reward": 1.0},
+                    posterior="stochastic", smoothing=False),
+    # CVRL (Ma et al. 2020): bilinear contrastive critic between observation embedding and state + KL.
+    "cvrl": dict(name="cvrl", scales={"contrastive": 1.0, "kl": 1.0, "reward": 1.0},
+                 posterior="stochastic", smoothing=False),
+}
+
+#: Changes that a method implies beyond the objective (Dreamer keeps a 0.1 minimum std, no target net).
+_METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
+    "dreamer": {"model": {"min_std": 0.1}, "behavior": {"target_every": 0}},
+    "cvrl": {"model": {"min_std": 0.1}, "behavior": {"target_every": 0}},
+}
+
+
+# ---------------------------------------------------------------------------------------------- presets
+def _paper() -> Config:
+    """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores)."""
+    return Config(preset="paper", train=TrainConfig(precision="fp32"))
+
+
+def _cpu() -> Config:
+    """The default on 2 CPU cores: 100k env steps of cartpole in about an hour.
+
+    Measured on the 2-core machines (``python scripts/bench_agent.py``, REFERENCE.md section 4):
+    - bf16 autocast + channels_last on the conv nets only: the RSSM's small per-step ops get slower in bf16.
+    - conv depth 16 and 200-unit heads: 400-unit heads double the update time, depth 32 costs ~1.4x.
+    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T: the world-model
+      part is ~0.2 s and imagination ~0.14 s, which fits 10k updates (100 per episode) in roughly an hour.
+    """
+    return Config(
+        preset="cpu",
+        model=ModelConfig(depth=16, units=200),
+        behavior=BehaviorConfig(start_states=256),
+        train=TrainConfig(batch=32, seq_len=32, precision="bf16-conv", threads=2),
+    )
+
+
+def _debug() -> Config:
+    """Trains end to end in seconds: tiny nets, short episodes, a handful of updates."""
+    return Config(
+        preset="debug",
+        env=EnvConfig(task="cartpole_balance", episode_steps=40),
+        model=ModelConfig(code_dim=8, deter_dim=16, hidden=16, depth=4, units=16,
+                          reward_layers=1, value_layers=1, actor_layers=1),
+        behavior=BehaviorConfig(horizon=4, start_states=16, target_every=2),
+        train=TrainConfig(steps=120, batch=4, seq_len=8, prefill_episodes=2, updates_per_episode=2,
+                          eval_every=80, precision="fp32", threads=1),
+    )
+
+
+PRESETS = {"paper": _paper, "cpu": _cpu, "debug": _debug}
+
+
+def replace(obj: Any, **changes: Any) -> Any:
+    """``dataclasses.replace`` that accepts nested dicts for nested dataclass fields."""
+    out = {}
+    for key, value in changes.items():
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            out[key] = replace(current, **value)
+        else:
+            out[key] = value
+    return dataclasses.replace(obj, **out)
+
+
+def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Config:
+    """A preset with a method applied, then ``changes`` (nested dicts) on top."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; valid: {', '.join(PRESETS)}")
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    cfg = PRESETS[preset]()
+    cfg = replace(cfg, method=method, objective=dict(METHODS[method]), **_METHOD_EXTRAS.get(method, {}))
+    if method == "dreamer" and preset == "paper":
+        cfg = replace(cfg, train={"batch": 50})  # Dreamer's published batch is 50 x 50
+    return replace(cfg, **changes) if changes else cfg
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """Plain JSON-able dict of a config."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Inverse of :func:`to_dict`; unknown keys raise ``ValueError`` (mismatched checkpoint or typo)."""
+
+    def build(cls: type, values: dict[str, Any]) -> Any:
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(values) - set(names)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
+        kwargs = {}
+        for key, value in values.items():
+            default = getattr(cls(), key)
+            kwargs[key] = build(type(default), value) if dataclasses.is_dataclass(default) else value
+        return cls(**kwargs)
+
+    return build(Config, data)

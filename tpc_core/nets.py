@@ -1,0 +1,101 @@
+"""Networks without loss logic: conv encoder, transposed-conv decoder, MLP heads, the actor's distribution."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+
+
+def preprocess(obs: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1)."""
+    return obs.permute(*range(obs.dim() - 3), -1, -3, -2).float() / 255.0 - 0.5
+
+
+class ConvEncoder(nn.Module):
+    """4 conv layers (depth x 1/2/4/8 channels, kernel 4, stride 2, ReLU) -> flat embedding.
+
+    64x64 input gives a 2x2 map, so the embedding has ``depth * 32`` units (1024 at depth 32).
+    """
+
+    def __init__(self, depth: int = 32, image_size: int = 64):
+        super().__init__()
+        layers: list[nn.Module] = []
+        channels = 3
+        for i in range(4):
+            layers += [nn.Conv2d(channels, depth * 2**i, 4, stride=2), nn.ReLU()]
+            channels = depth * 2**i
+        self.net = nn.Sequential(*layers)
+        size = image_size
+        for _ in range(4):
+            size = (size - 4) // 2 + 1
+        self.embed_dim = channels * size * size
+        self.channels_last = False
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """(..., 3, H, W) float -> (..., embed_dim)."""
+        lead = image.shape[:-3]
+        x = image.reshape(-1, *image.shape[-3:])
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.net(x).reshape(*lead, -1)
+
+
+class ConvDecoder(nn.Module):
+    """Dreamer's decoder: features -> 1x1x(32*depth) -> 4 transposed convs (kernels 5, 5, 6, 6) -> mean image."""
+
+    def __init__(self, feat_dim: int, depth: int = 32):
+        super().__init__()
+        self.depth = depth
+        self.fc = nn.Linear(feat_dim, 32 * depth)
+        self.net = nn.Sequential(
+            nn.ConvTranspose2d(32 * depth, 4 * depth, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(4 * depth, 2 * depth, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(2 * depth, depth, 6, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(depth, 3, 6, stride=2),
+        )
+        self.channels_last = False
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """(..., feat_dim) -> (..., 3, 64, 64) mean of a unit-variance Gaussian."""
+        lead = feat.shape[:-1]
+        x = self.fc(feat.reshape(-1, feat.shape[-1])).reshape(-1, 32 * self.depth, 1, 1)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = self.net(x)
+        return x.reshape(*lead, *x.shape[1:])
+
+
+def mlp(inp: int, units: int, layers: int, out: int, act: type[nn.Module] = nn.ELU) -> nn.Sequential:
+    """``layers`` hidden layers of ``units`` with ``act``, then a linear output of size ``out``."""
+    mods: list[nn.Module] = []
+    for _ in range(layers):
+        mods += [nn.Linear(inp, units), act()]
+        inp = units
+    mods.append(nn.Linear(inp, out))
+    return nn.Sequential(*mods)
+
+
+class Actor(nn.Module):
+    """Dreamer's action model: tanh-squashed Normal, ``mean = s * tanh(x / s)``, softplus std (+1e-4)."""
+
+    def __init__(self, feat_dim: int, action_dim: int, units: int, layers: int,
+                 init_std: float = 5.0, mean_scale: float = 5.0):
+        super().__init__()
+        self.net = mlp(feat_dim, units, layers, 2 * action_dim)
+        self.raw_init_std = math.log(math.exp(init_std) - 1.0)
+        self.mean_scale = mean_scale
+
+    def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+        mean, std = self.net(feat).float().chunk(2, -1)
+        mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
+        std = nn.functional.softplus(std + self.raw_init_std) + 1e-4
+        base = Independent(Normal(mean, std), 1)
+        return TransformedDistribution(base, [TanhTransform(cache_size=1)])
+
+    def mode(self, feat: torch.Tensor) -> torch.Tensor:
+        """Deterministic action tanh(mean) (Dreamer's code instead keeps the likeliest of 100 samples)."""
+        mean, _ = self.net(feat).float().chunk(2, -1)
+        return torch.tanh(self.mean_scale * torch.tanh(mean / self.mean_scale))

@@ -1,0 +1,42 @@
+"""Running a policy (or random actions) through an environment, collecting what training and analysis need."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .agent import Agent
+
+
+def to_env_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map an action in [-1, 1] to the environment's bounds."""
+    return low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
+
+
+def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generator | None = None
+                ) -> tuple[dict[str, np.ndarray], float]:
+    """One whole episode. ``agent=None`` acts uniformly at random (prefill) with ``rng``.
+
+    Returns the replay episode (``obs``, ``action``, ``reward``, ``mask``; see :mod:`tpc_core.replay`) and
+    the undiscounted return.
+    """
+    rng = rng if rng is not None else np.random.default_rng()
+    step = env.reset()
+    zero = np.zeros(env.action_dim, np.float32)
+    obs, masks, actions, rewards = [step.obs], [step.mask], [zero], [0.0]
+    state = None
+    while not step.last:
+        if agent is None:
+            action = rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
+        else:
+            obs_t = torch.as_tensor(step.obs[None])
+            action_t, state, _ = agent.act(obs_t, state, explore=explore)
+            action = action_t[0].cpu().numpy().astype(np.float32)
+        step = env.step(to_env_action(action, env.action_low, env.action_high))
+        obs.append(step.obs)
+        masks.append(step.mask)
+        actions.append(action)
+        rewards.append(step.reward)
+    episode = {"obs": np.stack(obs), "action": np.stack(actions), "reward": np.asarray(rewards, np.float32),
+               "mask": np.stack(masks)}
+    return episode, float(np.sum(rewards))

@@ -1,0 +1,248 @@
+"""The training loop and its CLI: ``python -m tpc_core.train --preset cpu --task cartpole_swingup --out runs/x``.
+
+Prefill random episodes; then repeat: ``updates_per_episode`` updates, collect one episode with exploration
+noise; evaluate every ``eval_every`` env steps (on the ``test`` clips for the video background). Everything a
+resume needs (replay episodes, weights, optimiser moments, counters, RNG states) is on disk under ``--out``:
+running the same command again continues where the run stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import checkpoint
+from .agent import Agent
+from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
+from .config import METHODS, PRESETS, Config, make_config, to_dict
+from .envs import make_env
+from .replay import Replay
+from .rollout import run_episode
+
+CHECKPOINT = "checkpoint.safetensors"
+
+
+def eval_split(cfg: Config) -> str:
+    """Evaluation uses the held-out clips where the background has clip sets."""
+    return "test" if cfg.env.background == "video" else "train"
+
+
+def env_for(cfg: Config, seed: int, split: str = "train"):
+    e = cfg.env
+    return make_env(e.task, e.background, image_size=e.image_size, action_repeat=e.action_repeat, seed=seed,
+                    split=split, video_dir=e.video_dir, mask_mode=e.mask_mode, episode_steps=e.episode_steps)
+
+
+def to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(v, device=device) for k, v in batch.items()}
+
+
+def evaluate(agent: Agent, cfg: Config, episodes: int, seed: int, split: str | None = None) -> list[float]:
+    """Returns of ``episodes`` noise-free episodes of the agent's mode policy."""
+    env = env_for(cfg, seed, split or eval_split(cfg))
+    try:
+        return [run_episode(env, agent, explore=False)[1] for _ in range(episodes)]
+    finally:
+        env.close()
+
+
+def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
+    a, b = json.loads(json.dumps(stored)), json.loads(json.dumps(wanted))
+    for d in (a, b):
+        for key in ("steps", "device", "threads"):
+            d["train"].pop(key)
+    return a == b
+
+
+class Logger:
+    """Metrics to ``metrics.jsonl`` and TensorBoard (``tb/``)."""
+
+    def __init__(self, out: Path, tensorboard: bool = True):
+        self.file = open(out / "metrics.jsonl", "a")
+        self.tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(out / "tb"))
+
+    def log(self, step: int, metrics: dict[str, float]) -> None:
+        self.file.write(json.dumps({"env_steps": step, **metrics}) + "\n")
+        self.file.flush()
+        if self.tb is not None:
+            for k, v in metrics.items():
+                self.tb.add_scalar(k, v, step)
+
+    def close(self) -> None:
+        self.file.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool = True,
+          command: str | None = None) -> dict[str, Any]:
+    """Train (or resume) a run in ``out``; returns the final training card."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t = cfg.train
+    if t.threads:
+        torch.set_num_threads(t.threads)
+    ckpt = out / CHECKPOINT
+    replay = Replay(out / "replay")
+    if ckpt.exists():
+        agent, card, counters, rng = checkpoint.load(ckpt, resume=True)
+        if not _same_run(card["config"], to_dict(cfg)):
+            raise SystemExit(f"{out} holds a run with another config; use a new --out or the same flags "
+                             f"(only --train.steps may change on resume)")
+        agent.cfg = cfg
+        # episodes written after the last checkpoint are kept: they are real experience
+    else:
+        torch.manual_seed(t.seed)
+        rng = np.random.default_rng(t.seed)
+        env_probe = env_for(cfg, t.seed)
+        agent = Agent(cfg, env_probe.action_dim)
+        env_probe.close()
+        counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_time": 0.0, "next_eval": t.eval_every}
+        card = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name,
+                "task": cfg.env.task, "background": cfg.env.background, "seed": t.seed,
+                "eval_split": eval_split(cfg), "eval": [], "config": to_dict(cfg)}
+    counters["episodes"] = len(replay)
+    counters["env_steps"] = len(replay) * cfg.env.episode_steps
+    card["command"] = command or card.get("command", "")
+    # a fresh env seed per (re)start keeps episodes reproducible from any resume point
+    env = env_for(cfg, t.seed * 100_003 + counters["episodes"])
+    logger = Logger(out, tensorboard)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=t.steps, initial=min(counters["env_steps"], t.steps), unit="env step",
+                   dynamic_ncols=True, desc=f"{cfg.method} {cfg.env.task}")
+    started = time.time() - counters["wall_time"]
+    last_return = float("nan")
+    try:
+        while counters["env_steps"] < t.steps:
+            metrics: dict[str, float] = {}
+            upd_time = 0.0
+            if len(replay) >= t.prefill_episodes:
+                n = t.updates_per_episode
+                behave = counters["updates"] >= t.pretrain_updates
+                if not behave:  # authors' model-only warm-up, done at once after prefill
+                    n = t.pretrain_updates
+                tick = time.time()
+                sums: dict[str, float] = {}
+                agent.train()
+                for _ in range(n):
+                    batch = to_torch(replay.sample(t.batch, t.seq_len, rng), agent.device)
+                    for k, v in agent.train_step(batch, behave=behave).items():
+                        sums[k] = sums.get(k, 0.0) + v
+                counters["updates"] = agent.updates
+                upd_time = time.time() - tick
+                metrics.update({k: v / max(n, 1) for k, v in sums.items()})
+                metrics["speed/updates_per_s"] = n / max(upd_time, 1e-9)
+            tick = time.time()
+            policy = agent if len(replay) >= t.prefill_episodes else None
+            agent.eval()
+            episode, last_return = run_episode(env, policy, explore=True, rng=rng)
+            replay.add(episode)
+            steps = cfg.env.episode_steps
+            metrics["speed/env_fps"] = (len(episode["reward"]) - 1) / max(time.time() - tick, 1e-9)
+            counters["env_steps"] += steps
+            counters["episodes"] = len(replay)
+            metrics["train/return"] = last_return
+            if counters["env_steps"] >= counters["next_eval"] or counters["env_steps"] >= t.steps:
+                returns = evaluate(agent, cfg, t.eval_episodes, seed=t.seed + 10_000 + counters["episodes"])
+                card["eval"].append({"env_steps": counters["env_steps"], "return_mean": float(np.mean(returns)),
+                                     "return_std": float(np.std(returns)), "returns": returns})
+                metrics["eval/return"] = float(np.mean(returns))
+                while counters["next_eval"] <= counters["env_steps"]:
+                    counters["next_eval"] += t.eval_every
+            counters["wall_time"] = time.time() - started
+            counters["skipped_updates"] = agent.skipped_updates
+            logger.log(counters["env_steps"], metrics)
+            if counters["episodes"] % t.checkpoint_every == 0 or counters["env_steps"] >= t.steps:
+                _write(ckpt, agent, card, counters, rng)
+            if bar is not None:
+                bar.update(min(steps, t.steps - bar.n))
+                bar.set_postfix({"upd/s": f"{metrics.get('speed/updates_per_s', 0):.2f}",
+                                 "fps": f"{metrics['speed/env_fps']:.0f}", "return": f"{last_return:.1f}",
+                                 **({"eval": f"{metrics['eval/return']:.1f}"} if "eval/return" in metrics else {})})
+    finally:
+        env.close()
+        logger.close()
+        if bar is not None:
+            bar.close()
+    return _card(card, counters)
+
+
+def _card(card: dict[str, Any], counters: dict[str, Any]) -> dict[str, Any]:
+    return {**card, "env_steps": counters["env_steps"], "updates": counters["updates"],
+            "wall_time_s": round(counters["wall_time"], 1), "skipped_updates": counters.get("skipped_updates", 0),
+            "library_versions": checkpoint.library_versions()}
+
+
+def _write(path: Path, agent: Agent, card: dict[str, Any], counters: dict[str, Any], rng) -> None:
+    try:
+        checkpoint.save(path, agent, _card(card, counters), counters, rng)
+    except ValueError as e:  # non-finite weights: keep the previous checkpoint
+        print(f"warning: checkpoint not written: {e}", file=sys.stderr)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m tpc_core.train", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Train a TPC (or baseline) agent from pixels. Re-running the same command resumes.")
+    p.add_argument("--preset", default="cpu", choices=sorted(PRESETS), help="Starting values of the config.")
+    p.add_argument("--method", "--objective", dest="method", default="tpc", choices=sorted(METHODS),
+                   help="Representation objective or ablation.")
+    p.add_argument("--task", help="Shortcut for --env.task.")
+    p.add_argument("--background", help="Shortcut for --env.background.")
+    p.add_argument("--seed", type=int, help="Shortcut for --train.seed.")
+    p.add_argument("--steps", type=int, help="Shortcut for --train.steps (env steps).")
+    p.add_argument("--out", required=True, help="Run directory (checkpoint, replay, metrics, tb/).")
+    p.add_argument("--no-progress", action="store_true", help="No progress bar.")
+    p.add_argument("--no-tensorboard", action="store_true", help="Metrics to JSONL only.")
+    p.add_argument("--print-config", action="store_true", help="Print the resolved config as JSON and exit.")
+    add_config_flags(p)
+    return p
+
+
+def config_from_args(args: argparse.Namespace, extra: list[str]) -> Config:
+    changes = overrides_from(args, extra)
+    for short, (section, field) in {"task": ("env", "task"), "background": ("env", "background"),
+                                    "seed": ("train", "seed"), "steps": ("train", "steps")}.items():
+        if getattr(args, short) is not None:
+            changes.setdefault(section, {})[field] = getattr(args, short)
+    base = make_config(args.preset, args.method)
+    return make_config(args.preset, args.method, **merge_dict_overrides(base, changes))
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    try:
+        cfg = config_from_args(args, extra)
+    except (ValueError, TypeError) as e:
+        parser.error(str(e))
+    if args.print_config:
+        print(json.dumps(to_dict(cfg), indent=2))
+        return
+    command = "python -m tpc_core.train " + shlex.join(argv)
+    card = train(cfg, args.out, progress=not args.no_progress, tensorboard=not args.no_tensorboard,
+                 command=command)
+    last = card["eval"][-1] if card["eval"] else None
+    summary = f", eval return {last['return_mean']:.1f}" if last else ""
+    print(f"done: {card['env_steps']} env steps, {card['updates']} updates, {card['wall_time_s']:.0f} s"
+          f"{summary}; checkpoint {Path(args.out) / CHECKPOINT}")
+
+
+if __name__ == "__main__":
+    main()

@@ -16,7 +16,7 @@ def _paper_v_lambda(reward, value, gamma, lam):
     L = value.shape[0] - 1
     out = []
     for tau in range(L):
-        def v_n(k):
+        def v_n(k, tau=tau):
             h = min(tau + k, L)
             return sum(gamma ** (n - tau) * reward[n] for n in range(tau, h)) + gamma ** (h - tau) * value[h]
         m = L - tau

@@ -13,7 +13,7 @@ from torch import nn
 
 from . import behavior
 from .config import Config
-from .nets import Actor, ConvDecoder, ConvEncoder, mlp, preprocess
+from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
 from .rssm import RSSM, Latent
 
@@ -106,6 +106,10 @@ class Agent(nn.Module):
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)
         self.value = mlp(feat, m.units, m.value_layers, 1)
+        if m.init == "glorot":
+            glorot_init(self)
+        elif m.init != "torch":
+            raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
         self.to(resolve_device(t.device) if device is None else device)
         adam = dict(eps=t.adam_eps)

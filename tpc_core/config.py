@@ -49,6 +49,7 @@ class ModelConfig:
     min_std: float = _f(0.0, "Added to softplus(std) of the prior (authors' TPC: 0; Dreamer: 0.1).")
     actor_init_std: float = _f(5.0, "Actor's initial pre-tanh std (Dreamer: 5).")
     actor_mean_scale: float = _f(5.0, "Actor mean = scale * tanh(x / scale) (Dreamer: 5).")
+    init: str = _f("glorot", "Weight init: glorot (Keras default, as the authors' TF code) | torch (PyTorch default).")
 
 
 @dataclass(frozen=True)
@@ -161,16 +162,18 @@ def _cpu() -> Config:
     """The default on 2 CPU cores: 100k env steps of cartpole in about an hour.
 
     Measured on the 2-core machines (``python scripts/bench_agent.py``, REFERENCE.md section 4):
-    - bf16 autocast + channels_last on the conv nets only: the RSSM's small per-step ops get slower in bf16.
-    - conv depth 16 and 200-unit heads: 400-unit heads double the update time, depth 32 costs ~1.4x.
-    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T: the world-model
-      part is ~0.2 s and imagination ~0.14 s, which fits 10k updates (100 per episode) in roughly an hour.
+    - bf16 autocast + channels_last on the conv nets only (the RSSM's small per-step ops get slower in bf16):
+      the conv-heavy world-model part runs ~1.5-2x faster than fp32.
+    - conv depth 16 and 200-unit heads: depth 32 costs ~1.5x per update, 400-unit heads ~2x.
+    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T: ~0.44 s per full
+      update on 2 threads. 100 updates per episode (the paper's ratio) would need ~75 min for 100k env
+      steps; 70 per episode fits the hour (~50 min of updates + ~5 min of acting and evaluation).
     """
     return Config(
         preset="cpu",
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256),
-        train=TrainConfig(batch=32, seq_len=32, precision="bf16-conv", threads=2),
+        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="bf16-conv", threads=2),
     )
 
 

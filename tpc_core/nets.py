@@ -9,6 +9,22 @@ from torch import nn
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
 
 
+def glorot_init(module: nn.Module) -> None:
+    """Keras defaults, as in the authors' TF code: Glorot-uniform kernels, zero biases, orthogonal GRU
+    recurrences. PyTorch's defaults start the codes ~10x less spread across images (measured)."""
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.GRUCell):
+            for w in m.weight_ih.chunk(3, 0):
+                nn.init.xavier_uniform_(w)
+            for w in m.weight_hh.chunk(3, 0):
+                nn.init.orthogonal_(w)
+            nn.init.zeros_(m.bias_ih)
+            nn.init.zeros_(m.bias_hh)
+
+
 def preprocess(obs: torch.Tensor) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1)."""
     return obs.permute(*range(obs.dim() - 3), -1, -3, -2).float() / 255.0 - 0.5

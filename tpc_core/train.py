@@ -102,6 +102,7 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
             raise SystemExit(f"{out} holds a run with another config; use a new --out or the same flags "
                              f"(only --train.steps may change on resume)")
         agent.cfg = cfg
+        card["config"] = to_dict(cfg)
         # episodes written after the last checkpoint are kept: they are real experience
     else:
         torch.manual_seed(t.seed)

@@ -1,0 +1,119 @@
+"""Checkpoints: round trip, safety (no code execution), clear errors for corrupt or mismatched files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from tpc_core import checkpoint
+from tpc_core.agent import Agent
+from tpc_core.checkpoint import CheckpointError
+from tpc_core.config import make_config
+
+
+def _agent(method="tpc"):
+    torch.manual_seed(0)
+    return Agent(make_config("debug", method), 1, device="cpu")
+
+
+def _step(agent):
+    cfg = agent.cfg
+    b = {"obs": torch.randint(0, 256, (cfg.train.batch, cfg.train.seq_len, 64, 64, 3), dtype=torch.uint8),
+         "action": torch.zeros(cfg.train.batch, cfg.train.seq_len, 1), "reward": torch.ones(cfg.train.batch,
+                                                                                           cfg.train.seq_len)}
+    agent.train_step(b)
+
+
+def test_round_trip_restores_weights_optimiser_and_rng(tmp_path):
+    agent = _agent()
+    _step(agent)
+    rng = np.random.default_rng(5)
+    rng.random(3)
+    path = checkpoint.save(tmp_path / "a.safetensors", agent, {"task": "x"}, {"updates": 1}, rng)
+    loaded, card, counters, rng2 = checkpoint.load(path, resume=True)
+    assert card == {"task": "x"} and counters == {"updates": 1} and loaded.updates == 1
+    for k, v in agent.state_dict().items():
+        assert torch.equal(v, loaded.state_dict()[k]), k
+    a, b = agent.optims["model"].state_dict(), loaded.optims["model"].state_dict()
+    for idx in a["state"]:
+        for key in a["state"][idx]:
+            assert torch.equal(torch.as_tensor(a["state"][idx][key]), torch.as_tensor(b["state"][idx][key]))
+    assert rng.random() == rng2.random()
+    # both continue identically
+    torch.manual_seed(1)
+    _step(agent)
+    torch.manual_seed(1)
+    _step(loaded)
+    for k, v in agent.state_dict().items():
+        torch.testing.assert_close(v, loaded.state_dict()[k])
+
+
+def test_compact_export_acts_like_the_original(tmp_path):
+    agent = _agent()
+    _step(agent)
+    path = checkpoint.save(tmp_path / "small.safetensors", agent, {}, optimizer=False, half=True)
+    full = checkpoint.save(tmp_path / "full.safetensors", agent, {})
+    assert path.stat().st_size < 0.4 * full.stat().st_size
+    small = checkpoint.load_agent(path)
+    obs = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    torch.testing.assert_close(small.act(obs)[0], agent.act(obs)[0], atol=2e-2, rtol=0)
+    with pytest.raises(CheckpointError, match="cannot resume"):
+        checkpoint.load(path, resume=True)
+
+
+def test_non_finite_weights_are_never_written(tmp_path):
+    agent = _agent()
+    with torch.no_grad():
+        next(agent.wm.parameters())[0].fill_(float("nan"))
+    with pytest.raises(ValueError, match="non-finite"):
+        checkpoint.save(tmp_path / "bad.safetensors", agent, {})
+    assert not (tmp_path / "bad.safetensors").exists()
+
+
+def test_truncated_and_garbage_files_get_a_clear_error(tmp_path):
+    path = checkpoint.save(tmp_path / "a.safetensors", _agent(), {})
+    data = path.read_bytes()
+    (tmp_path / "trunc.safetensors").write_bytes(data[: len(data) // 2])
+    (tmp_path / "garbage.safetensors").write_bytes(b"\x00\x01 not a checkpoint" * 10)
+    for name in ("trunc", "garbage"):
+        with pytest.raises(CheckpointError, match="truncated or corrupt"):
+            checkpoint.load_agent(tmp_path / f"{name}.safetensors")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        checkpoint.load_agent(tmp_path / "missing.safetensors")
+
+
+def test_pickle_files_are_refused_without_running_them(tmp_path):
+    class Boom:
+        def __reduce__(self):
+            return (exec, ("open('" + str(tmp_path / "pwned") + "', 'w').write('x')",))
+
+    path = tmp_path / "evil.safetensors"
+    torch.save({"x": Boom()}, path)
+    with pytest.raises(CheckpointError):
+        checkpoint.load_agent(path)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_foreign_and_mismatched_files(tmp_path):
+    save_file({"x": torch.zeros(2)}, str(tmp_path / "other.safetensors"), metadata={"format": "something"})
+    with pytest.raises(CheckpointError, match="not a tpc-checkpoint"):
+        checkpoint.load_agent(tmp_path / "other.safetensors")
+    path = checkpoint.save(tmp_path / "a.safetensors", _agent(), {})
+    meta, tensors = checkpoint.read(path)
+    cfg = json.loads(meta["config"])
+    cfg["model"]["units"] = 32  # weights no longer fit the stored config
+    save_file(tensors, str(tmp_path / "mismatch.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    with pytest.raises(CheckpointError, match="do not match"):
+        checkpoint.load_agent(tmp_path / "mismatch.safetensors")
+    save_file(tensors, str(tmp_path / "v99.safetensors"), metadata={**meta, "version": "99"})
+    with pytest.raises(CheckpointError, match="version 99"):
+        checkpoint.load_agent(tmp_path / "v99.safetensors")
+    cfg = json.loads(meta["config"])
+    cfg["model"]["bogus"] = 1
+    save_file(tensors, str(tmp_path / "field.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    with pytest.raises(CheckpointError, match="bogus"):
+        checkpoint.load_agent(tmp_path / "field.safetensors")

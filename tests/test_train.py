@@ -1,0 +1,73 @@
+"""The debug preset trains end to end through the CLI (as a subprocess), reloads, acts, and resumes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from tpc_core import checkpoint, load_agent
+from tpc_core.config import make_config
+from tpc_core.replay import Replay
+from tpc_core.train import CHECKPOINT, build_parser, config_from_args, train
+
+pytestmark = pytest.mark.slow
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tpc_core.train", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_debug_preset_trains_through_cli_and_reloads(tmp_path):
+    out = tmp_path / "run"
+    res = _cli("--preset", "debug", "--out", str(out), "--seed", "3", "--no-tensorboard", "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert "done: 120 env steps" in res.stdout
+    agent = load_agent(out / CHECKPOINT)
+    card = agent.card
+    for key in ("preset", "method", "task", "background", "seed", "env_steps", "wall_time_s", "eval",
+                "library_versions", "command"):
+        assert key in card, key
+    assert card["env_steps"] == 120 and card["seed"] == 3 and card["preset"] == "debug"
+    assert card["eval"] and np.isfinite(card["eval"][-1]["return_mean"])
+    assert card["updates"] == agent.updates > 0
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert any("term/tpc" in x for x in lines) and any("eval/return" in x for x in lines)
+    action, _, _ = agent.act(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))
+    assert action.shape == (1, agent.action_dim)
+
+
+def test_resume_continues_step_count_and_replay(tmp_path):
+    out = tmp_path / "run"
+    cfg = make_config("debug", "tpc", train={"steps": 120})
+    train(cfg, out, progress=False, tensorboard=False)
+    first = checkpoint.load(out / CHECKPOINT)[2]
+    episodes = len(Replay(out / "replay"))
+    assert first["env_steps"] == 120 and episodes == 3
+    longer = make_config("debug", "tpc", train={"steps": 200})
+    card = train(longer, out, progress=False, tensorboard=False)
+    assert card["env_steps"] == 200 and len(Replay(out / "replay")) == 5
+    assert card["updates"] > first["updates"]
+    # another config in the same folder is refused instead of silently mixing runs
+    with pytest.raises(SystemExit, match="another config"):
+        train(make_config("debug", "tpc", model={"units": 8}), out, progress=False, tensorboard=False)
+
+
+def test_flags_override_every_field_and_help_explains_them():
+    parser = build_parser()
+    args, extra = parser.parse_known_args(["--preset", "debug", "--out", "x", "--model.depth", "8",
+                                           "--objective.scales.reward", "1000", "--train.precision", "fp32",
+                                           "--objective.smoothing", "false", "--task", "cheetah_run"])
+    cfg = config_from_args(args, extra)
+    assert cfg.model.depth == 8 and cfg.objective.scales["reward"] == 1000.0
+    assert cfg.objective.scales["tpc"] == 1.0 and cfg.objective.smoothing is False
+    assert cfg.env.task == "cheetah_run" and cfg.train.precision == "fp32"
+    text = parser.format_help()
+    assert "--behavior.horizon" in text and "Imagination horizon" in text
+    res = _cli("--preset", "debug", "--out", "x", "--objective.scales.bogus", "1")
+    assert res.returncode != 0 and "unknown keys" in res.stderr

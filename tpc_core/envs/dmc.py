@@ -1,0 +1,207 @@
+"""Pixel DeepMind Control environments with distractor backgrounds.
+
+``make_env`` reads top to bottom: load the dm_control task with a seeded RandomState, build a
+:class:`SceneRenderer` on its model (camera 0, sky + floor as background), build the background source.
+Each agent step runs ``action_repeat`` physics steps (rewards summed), renders once and composites.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from dm_control import suite
+
+from tpc_core.envs.backgrounds import (
+    BACKGROUNDS,
+    MASK_MODES,
+    BackgroundSource,
+    color_key_mask,
+    composite,
+    make_background,
+)
+from tpc_core.envs.render import SceneRenderer
+from tpc_core.envs.video import check_split
+
+TASKS: dict[str, tuple[str, str]] = {
+    "cartpole_swingup": ("cartpole", "swingup"),
+    "cheetah_run": ("cheetah", "run"),
+    "walker_run": ("walker", "run"),
+    "pendulum_swingup": ("pendulum", "swingup"),
+    "hopper_hop": ("hopper", "hop"),
+    "cup_catch": ("ball_in_cup", "catch"),
+    "cartpole_balance": ("cartpole", "balance"),
+}
+# DrQ / Dreamer camera choice: 2 for quadruped, 0 for everything else (dm_control's pixel wrapper).
+DEFAULT_CAMERA: dict[str, int] = {"quadruped": 2}
+FLOOR_NAMES = ("floor", "ground")
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel, act, plugin state
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A rendered observation: ``obs (H, W, 3) uint8`` and ``mask (H, W) bool`` (True = agent)."""
+
+    obs: np.ndarray
+    mask: np.ndarray
+
+
+@dataclass(frozen=True)
+class Step:
+    """One agent step. ``reward`` is summed over the action repeats (0.0 on reset)."""
+
+    obs: np.ndarray
+    mask: np.ndarray
+    reward: float
+    first: bool
+    last: bool
+
+
+class PixelEnv:
+    """A dm_control task seen through a 64x64 camera, with a background source composited in."""
+
+    def __init__(self, task: str, background: str = "none", *, image_size: int = 64,
+                 action_repeat: int = 2, seed: int = 0, split: str = "train",
+                 video_dir: str | os.PathLike | None = None, mask_mode: str = "segmentation",
+                 episode_steps: int = 1000, camera: int | None = None, shadows: bool = False) -> None:
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+        if background not in BACKGROUNDS:
+            raise ValueError(f"unknown background {background!r}; valid backgrounds: {', '.join(BACKGROUNDS)}")
+        check_split(split)
+        if mask_mode not in MASK_MODES:
+            raise ValueError(f"unknown mask_mode {mask_mode!r}; valid modes: {', '.join(MASK_MODES)}")
+        if action_repeat < 1 or episode_steps < action_repeat or episode_steps % action_repeat:
+            raise ValueError(f"episode_steps ({episode_steps}) must be a positive multiple of "
+                             f"action_repeat ({action_repeat})")
+        if image_size < 8:
+            raise ValueError(f"image_size must be >= 8, got {image_size}")
+        self.task, self.background, self.split = task, background, split
+        self.image_size, self.action_repeat, self.seed = image_size, action_repeat, seed
+        self.mask_mode, self.episode_steps, self.video_dir = mask_mode, episode_steps, video_dir
+        self.obs_shape = (image_size, image_size, 3)
+        seeds = np.random.SeedSequence(seed).spawn(2)
+        domain, name = TASKS[task]
+        # dm_control's own time limit is lifted: episodes end after ``episode_steps`` env steps here.
+        self._dm = suite.load(domain, name, task_kwargs={
+            "random": np.random.RandomState(seeds[0].generate_state(1)[0]),
+            "time_limit": float("inf")})
+        self._rng = np.random.default_rng(seeds[1])
+        self.physics = self._dm.physics
+        model = self.physics.model.ptr
+        spec = self._dm.action_spec()
+        self.action_dim = int(spec.shape[0])
+        self.action_low = np.asarray(spec.minimum, np.float32).reshape(self.action_dim)
+        self.action_high = np.asarray(spec.maximum, np.float32).reshape(self.action_dim)
+        self.camera = DEFAULT_CAMERA.get(domain, 0) if camera is None else camera
+        floors = [i for i in range(model.ngeom)
+                  if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) in FLOOR_NAMES]
+        self._renderer = SceneRenderer(model, image_size, image_size, camera=self.camera,
+                                       background_geoms=floors, shadows=shadows)
+        self.source: BackgroundSource = make_background(background, image_size, split, video_dir)
+        self._scratch = mujoco.MjData(model)
+        self._alt_sources: dict[str, BackgroundSource] = {}
+        self._t = -1  # agent steps taken in this episode; -1 = needs reset
+        self._env_steps = 0
+
+    def reset(self) -> Step:
+        """Start a new episode (physics init and background draws follow the seed's sequence)."""
+        self._dm.reset()
+        self.source.reset(self._rng)
+        self._t, self._env_steps = 0, 0
+        frame = self._frame(self.physics.data.ptr, self.source, 0)
+        return Step(frame.obs, frame.mask, 0.0, True, False)
+
+    def step(self, action: np.ndarray) -> Step:
+        """Apply ``action`` (clipped to the bounds) for ``action_repeat`` physics steps."""
+        if self._t < 0:
+            raise RuntimeError("call reset() before step() (and after an episode's last step)")
+        action = np.asarray(action, np.float64).reshape(-1)
+        if action.shape != (self.action_dim,):
+            raise ValueError(f"action must have shape ({self.action_dim},), got {action.shape}")
+        action = np.clip(action, self.action_low, self.action_high)
+        reward, last = 0.0, False
+        for _ in range(self.action_repeat):
+            ts = self._dm.step(action)
+            reward += float(ts.reward or 0.0)
+            self._env_steps += 1
+            if ts.last():  # dm_control termination (none of the listed tasks terminates early)
+                last = True
+                break
+        last = last or self._env_steps >= self.episode_steps
+        self._t += 1
+        frame = self._frame(self.physics.data.ptr, self.source, self._t)
+        step = Step(frame.obs, frame.mask, reward, False, last)
+        if last:
+            self._t = -1
+        return step
+
+    def physics_state(self) -> np.ndarray:
+        """Full physics state (``mj_getState`` with mjSTATE_FULLPHYSICS) of the current step."""
+        model, data = self.physics.model.ptr, self.physics.data.ptr
+        state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC), np.float64)
+        mujoco.mj_getState(model, data, state, STATE_SPEC)
+        return state
+
+    def render_state(self, state: np.ndarray, background: str | BackgroundSource | None = None,
+                     t: int = 0) -> Frame:
+        """Re-render a stored ``physics_state()`` without touching the running episode.
+
+        ``background``: None = this env's own source (its current episode's draws) at agent step ``t``;
+        a name from BACKGROUNDS = a source of that kind on this env's split, built once per name and
+        reset with a Generator from the env's seed (so repeated calls are consistent); or any reset
+        BackgroundSource, e.g. ``env.source.snapshot()`` taken during the episode the states come from
+        (it survives later resets). Foreground pixels equal the 'none' render.
+        """
+        model = self.physics.model.ptr
+        state = np.asarray(state, np.float64)
+        if state.shape != (mujoco.mj_stateSize(model, STATE_SPEC),):
+            raise ValueError(f"state has shape {state.shape}; expected ({mujoco.mj_stateSize(model, STATE_SPEC)},)")
+        mujoco.mj_setState(model, self._scratch, state, STATE_SPEC)
+        mujoco.mj_forward(model, self._scratch)
+        return self._frame(self._scratch, self._resolve(background), t)
+
+    def _resolve(self, background: str | BackgroundSource | None) -> BackgroundSource:
+        if background is None:
+            return self.source
+        if isinstance(background, BackgroundSource):
+            return background
+        if background not in self._alt_sources:
+            source = make_background(background, self.image_size, self.split, self.video_dir)
+            source.reset(np.random.default_rng([self.seed, 1 + list(BACKGROUNDS).index(background)]))
+            self._alt_sources[background] = source
+        return self._alt_sources[background]
+
+    def _frame(self, data: mujoco.MjData, source: BackgroundSource, t: int) -> Frame:
+        image, mask = self._renderer.render(data)
+        if self.mask_mode == "color_key":
+            mask = color_key_mask(image)
+        return Frame(composite(image, mask, source.frame(t)), mask)
+
+    def close(self) -> None:
+        """Free the renderer's GL context."""
+        self._renderer.close()
+
+    def __enter__(self) -> PixelEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def make_env(task: str, background: str = "none", *, image_size: int = 64, action_repeat: int = 2,
+             seed: int = 0, split: str = "train", video_dir: str | os.PathLike | None = None,
+             mask_mode: str = "segmentation", episode_steps: int = 1000, camera: int | None = None,
+             shadows: bool = False) -> PixelEnv:
+    """Build a :class:`PixelEnv`; see the README's Environments section for every argument."""
+    return PixelEnv(task, background, image_size=image_size, action_repeat=action_repeat, seed=seed,
+                    split=split, video_dir=video_dir, mask_mode=mask_mode,
+                    episode_steps=episode_steps, camera=camera, shadows=shadows)
+
+
+def render_with_background(env: PixelEnv, state: np.ndarray,
+                           background: str | BackgroundSource | None, t: int = 0) -> Frame:
+    """Functional form of :meth:`PixelEnv.render_state`."""
+    return env.render_state(state, background, t)

@@ -1,0 +1,340 @@
+"""Analysis toolkit: probes on synthetic scenes, PCA, open loop with perfect dynamics, every public function
+on debug checkpoints trained once per session, and the CLI as a subprocess."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tpc_core import load_agent
+from tpc_core.analysis import (
+    AnalysisSettings,
+    Latents,
+    ProbeSettings,
+    analyze_checkpoint,
+    background_sensitivity,
+    collect_rollouts,
+    evaluate_returns,
+    evaluate_splits,
+    filter_frames,
+    filter_inputs,
+    fit_pca,
+    fit_probe,
+    fitted_probe,
+    load_probe,
+    mean_frame_errors,
+    open_loop,
+    probe_errors,
+    probe_path,
+    project,
+    rerender,
+    save_probe,
+    shared_open_loop,
+    shared_trajectory,
+    window_starts,
+)
+from tpc_core.analysis.figures import open_loop_figure, pca_figure, reconstruction_figure, returns_figure
+from tpc_core.analyze import FIGURES, build_parser, main
+from tpc_core.checkpoint import CheckpointError
+from tpc_core.config import make_config
+from tpc_core.rssm import Latent
+from tpc_core.train import CHECKPOINT, train
+
+pytestmark = pytest.mark.slow
+FAST = AnalysisSettings(background="random", episodes=3, held_out=1, eval_episodes=2, observe=3, horizon=4,
+                        stride=5, probe=ProbeSettings(epochs=2, batch=16))
+
+
+@pytest.fixture(autouse=True)
+def _one_thread_and_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
+    """Small per-step ops are far faster on one thread when the cores are busy; caches go to a temp dir."""
+    monkeypatch.setenv("TPC_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "tpc-cache"))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Debug-preset TPC and Dreamer checkpoints, trained once per session (a few seconds each)."""
+    root = tmp_path_factory.mktemp("analysis")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = {}
+    for method in ("tpc", "dreamer"):
+        train(make_config("debug", method), root / method, progress=False, tensorboard=False)
+        out[method] = root / method / CHECKPOINT
+    torch.set_num_threads(threads)
+    return out
+
+
+# ------------------------------------------------------------------------------------ synthetic probes
+def blob_scene(pos: np.ndarray, background: np.ndarray, radius: int = 9) -> tuple[np.ndarray, np.ndarray]:
+    """A red disc (the 'agent') at ``pos`` in [0, 1]^2 over ``background (N, 64, 64, 3)``."""
+    yy, xx = np.mgrid[:64, :64]
+    cy, cx = 8 + 48 * pos[:, 0], 8 + 48 * pos[:, 1]
+    masks = (yy - cy[:, None, None]) ** 2 + (xx - cx[:, None, None]) ** 2 <= radius**2
+    frames = np.where(masks[..., None], np.array([230, 40, 40], np.uint8), background)
+    return frames.astype(np.uint8), masks
+
+
+@pytest.mark.parametrize("encodes", ["agent", "background"])
+def test_probe_reconstructs_only_what_the_latent_encodes(encodes: str) -> None:
+    rng = np.random.default_rng(0)
+    n = 400
+    pos = rng.uniform(size=(n, 2))
+    if encodes == "agent":  # latent = agent position; background is fresh noise every frame
+        frames, masks = blob_scene(pos, rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8))
+        feats = pos
+    else:  # latent = background colour; the agent is anywhere
+        colour = rng.uniform(0, 255, (n, 3))
+        frames, masks = blob_scene(rng.uniform(size=(n, 2)),
+                                   np.broadcast_to(colour[:, None, None].astype(np.uint8), (n, 64, 64, 3)))
+        feats = colour / 255.0
+    feats = feats.astype(np.float32)
+    probe, info = fit_probe(feats[:300], frames[:300], ProbeSettings(epochs=10, batch=32, lr=3e-3, depth=8))
+    assert info["frames"] == 300 and len(info["train_mse"]) == 10
+    err = probe_errors(probe, feats[300:], frames[300:], masks[300:])
+    base = mean_frame_errors(frames[:300], frames[300:], masks[300:])
+    assert err.frames == 100 and 0 < err.foreground_fraction < 0.2
+    if encodes == "agent":
+        assert err.foreground < 0.3 * err.background and err.foreground < 0.3 * base.foreground
+        assert err.background > 0.9 * base.background  # noise cannot be predicted
+    else:
+        assert err.background < 0.2 * err.foreground and err.background < 0.2 * base.background
+        assert err.foreground > 0.8 * base.foreground
+
+
+def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:
+    probe, _ = fit_probe(np.random.rand(8, 5).astype(np.float32), np.zeros((8, 64, 64, 3), np.uint8),
+                         ProbeSettings(epochs=1, batch=4, depth=4, precision="bf16-conv"))
+    path = save_probe(tmp_path / "x.probe-none.safetensors", probe, {"key": "abc"})
+    again, meta = load_probe(path)
+    assert meta == {"key": "abc"} and again.channels_last
+    feats = np.random.rand(3, 5).astype(np.float32)
+    assert np.array_equal(probe.decode(feats), again.decode(feats))
+    assert probe.decode(feats).shape == (3, 64, 64, 3) and probe.decode(feats).dtype == np.uint8
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointError):
+        load_probe(path)
+    with pytest.raises(CheckpointError):
+        load_probe(tmp_path / "missing.safetensors")
+    assert probe_path("/a/b/ckpt.safetensors", "random") == Path("/a/b/ckpt.probe-random.safetensors")
+
+
+# ------------------------------------------------------------------------------------ latents
+def test_pca_fit_project_and_explained_variance() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(5, 40, 6)) * np.array([5.0, 3.0, 2.0, 1.0, 0.5, 0.1])
+    pca = fit_pca(x, 3)
+    assert pca.components.shape == (3, 6) and pca.mean.shape == (6,)
+    evr = pca.explained_variance_ratio
+    assert evr.shape == (3,) and np.all(np.diff(evr) <= 0) and 0 < evr.sum() <= 1 + 1e-6
+    eig = np.linalg.eigvalsh(np.cov(x.reshape(-1, 6).T))[::-1]
+    np.testing.assert_allclose(evr, eig[:3] / eig.sum(), rtol=1e-4)
+    assert pca.project(x).shape == (5, 40, 3) and project(pca, x[0, :7]).shape == (7, 3)
+    np.testing.assert_allclose(fit_pca(x, 6).explained_variance_ratio.sum(), 1.0, rtol=1e-5)
+    with pytest.raises(ValueError, match="n_components"):
+        fit_pca(x, 7)
+    with pytest.raises(ValueError, match="dims"):
+        pca.project(np.zeros((2, 5)))
+
+
+def test_background_sensitivity_scale() -> None:
+    z = np.random.default_rng(2).normal(size=(500, 4))
+    assert background_sensitivity(z, z).ratio == 0.0
+    shuffled = background_sensitivity(z, z[np.random.default_rng(3).permutation(500)])
+    assert 0.9 < shuffled.ratio < 1.1  # as far as a random other state
+    small = background_sensitivity(z, z + 0.01)
+    assert small.ratio < 0.02 and small.states == 500
+    assert background_sensitivity(10 * z, 10 * z + 0.1).ratio == pytest.approx(small.ratio, rel=1e-6)
+    with pytest.raises(ValueError):
+        background_sensitivity(z, z[:10])
+
+
+# ------------------------------------------------------------------------------------ open loop
+def test_open_loop_error_is_zero_for_perfect_dynamics(checkpoints) -> None:
+    """Codes generated by the model's own prior mean, then fed back as the encoder's codes through the real
+    filter: imagining with the recorded actions must land exactly on the encoded codes."""
+    agent = load_agent(checkpoints["tpc"])
+    rssm, k, h, n = agent.wm.rssm, 3, 6, 4
+    gen = torch.Generator().manual_seed(0)
+    actions = torch.rand(n, k + h, agent.action_dim, generator=gen) * 2 - 1
+    codes = []
+    with torch.no_grad():
+        state = rssm.initial(n, "cpu")
+        for t in range(k + h):
+            if t < k:
+                code = torch.randn(n, rssm.code_dim, generator=gen)
+                state = rssm.obs_step(state, actions[:, t], code, sample=False, smooth=False)
+            else:
+                deter, mean, std = rssm.img_step(state, actions[:, t])
+                code = mean
+                state = Latent(deter, code, code, mean, std)
+            codes.append(code)
+    codes = torch.stack(codes, 1).numpy()
+    lat = filter_inputs(agent, codes, actions.numpy())
+    assert np.array_equal(lat.code, codes)
+    with torch.no_grad():
+        rewards = agent.wm.reward_mean(torch.as_tensor(lat.feat())).numpy()
+    ol = open_loop(agent, lat, actions.numpy(), rewards, observe=k, horizon=h)
+    assert ol.latent_mse.shape == ol.reward_mae.shape == (h,) and ol.imagined_code.shape == (n, h, rssm.code_dim)
+    np.testing.assert_allclose(ol.latent_mse, 0.0, atol=1e-10)
+    np.testing.assert_allclose(ol.reward_mae, 0.0, atol=1e-5)
+    from_episode = open_loop(agent, lat, actions.numpy(), rewards, observe=k, horizon=h, context="episode")
+    np.testing.assert_allclose(from_episode.latent_mse, 0.0, atol=1e-10)  # the same state when start = 0
+    np.testing.assert_allclose(from_episode.context_feat, ol.context_feat, atol=1e-6)
+    # the same check fails with the wrong actions, with prior samples, or one step off
+    wrong = open_loop(agent, lat, actions.numpy()[::-1].copy(), rewards, observe=k, horizon=h)
+    assert wrong.latent_mse.min() > 1e-6
+    assert open_loop(agent, lat, actions.numpy(), rewards, k, h, sample=True).latent_mse.min() > 1e-6
+    assert open_loop(agent, lat, actions.numpy(), rewards, k - 1, h).latent_mse.max() > 1e-6
+    with pytest.raises(ValueError, match="exceeds"):
+        open_loop(agent, lat, actions.numpy(), rewards, observe=k, horizon=h + 1)
+    for bad in ({"observe": 0}, {"horizon": 0}, {"starts": [-1]}, {"starts": [1]}, {"context": "all"}):
+        with pytest.raises(ValueError):
+            open_loop(agent, lat, actions.numpy(), rewards, **{"observe": k, "horizon": h, **bad})
+    assert window_starts(21, 3, 4, 5) == [0, 5, 10]
+
+
+# ------------------------------------------------------------------------------------ on debug checkpoints
+def test_rollouts_rerender_filter_and_evaluate(checkpoints) -> None:
+    agent = load_agent(checkpoints["tpc"])
+    env_cfg = agent.cfg.env
+    r = collect_rollouts(agent, env_cfg, 2, background="none", seed=4)
+    n, t = r.shape
+    assert (n, t) == (2, env_cfg.episode_steps // env_cfg.action_repeat + 1)
+    assert r.frames.shape == (n, t, 64, 64, 3) and r.masks.shape == (n, t, 64, 64) and r.masks.any()
+    assert r.actions.shape == (n, t, agent.action_dim) and np.all(r.actions[:, 0] == 0)
+    assert r.latents.code.shape == (n, t, agent.cfg.model.code_dim) and r.latents.embed is not None
+    frames, masks = rerender(env_cfg, r.physics, "none")  # physics states reproduce the frames exactly
+    assert np.array_equal(frames, r.frames) and np.array_equal(masks, r.masks)
+    other, other_masks = rerender(env_cfg, r.physics, "random")
+    assert np.array_equal(other_masks, r.masks) and not np.array_equal(other, r.frames)
+    np.testing.assert_array_equal(np.where(masks[..., None], other, 0), np.where(masks[..., None], r.frames, 0))
+    # filtering arbitrary frames matches what the policy saw while acting
+    state, codes = None, []
+    for f in r.frames[0]:
+        _, state, latent = agent.act(torch.as_tensor(f[None]), state)
+        codes.append(latent.code[0].numpy())
+    np.testing.assert_allclose(filter_frames(agent, r.frames[0], r.actions[0]).code[0], np.stack(codes), atol=1e-4)
+    assert r.latents.features("feat").shape[-1] == agent.wm.rssm.feat_dim
+    rand = collect_rollouts(None, env_cfg, 1, policy="random", seed=1)
+    assert rand.latents is None and np.abs(rand.actions).max() <= 1
+    ev = evaluate_returns(agent, env_cfg, 2, background="none", split="train", seed=4)
+    np.testing.assert_allclose(ev.returns, r.returns, rtol=1e-6)  # same seeded episodes, same policy
+    assert ev.mean == pytest.approx(r.returns.mean()) and ev.std >= 0
+    splits = evaluate_splits(agent, env_cfg, 1, background="random", seed=0)
+    assert set(splits) == {"train", "test"} and splits["test"].split == "test"
+    with pytest.raises(ValueError, match="episodes"):
+        collect_rollouts(agent, env_cfg, 0)
+    with pytest.raises(ValueError, match="needs an agent"):
+        collect_rollouts(None, env_cfg, 1)
+
+
+def test_fitted_probe_is_saved_reused_and_never_touches_the_model(checkpoints, tmp_path) -> None:
+    ckpt = tmp_path / "c.safetensors"
+    ckpt.write_bytes(checkpoints["dreamer"].read_bytes())
+    agent = load_agent(ckpt)
+    before = {k: v.clone() for k, v in agent.state_dict().items()}
+    r = collect_rollouts(agent, agent.cfg.env, 2, background="random", seed=0)
+    settings = ProbeSettings(epochs=1, batch=16)
+    probe, meta, hit = fitted_probe(ckpt, agent, r, np.array([0]), np.array([1]), settings, key="k1")
+    assert not hit and Path(meta["file"]) == probe_path(ckpt, "random").resolve() and Path(meta["file"]).is_file()
+    assert meta["errors"]["frames"] == r.shape[1] and meta["baseline"]["frames"] == r.shape[1]
+    assert all(p.grad is None for p in agent.parameters())
+    assert all(torch.equal(before[k], v) for k, v in agent.state_dict().items())
+    assert not any(p is q for p in probe.parameters() for q in agent.parameters())
+    again, _, hit = fitted_probe(ckpt, agent, r, np.array([0]), np.array([1]), settings, key="k1")
+    assert hit and all(torch.equal(a, b) for a, b in zip(probe.state_dict().values(), again.state_dict().values(),
+                                                         strict=True))
+    assert not fitted_probe(ckpt, agent, r, np.array([0]), np.array([1]), settings, key="k2")[2]
+
+
+def test_analyze_checkpoint_caches_and_compares(checkpoints, tmp_path) -> None:
+    analyses = [analyze_checkpoint(checkpoints[m], FAST) for m in ("tpc", "dreamer")]
+    a = analyses[0]
+    assert a.label == "tpc" and analyses[1].label == "dreamer"
+    assert a.rollout.shape == (3, 21) and list(a.held_out) == [2]
+    assert np.isfinite(a.probe_errors.mse) and a.rendered_frames.shape == (1, 21, 64, 64, 3)
+    assert a.rendered_background == "none" and a.changed_latents.code.shape == a.reference_latents.code.shape
+    assert a.pca.explained_variance_ratio.shape == (3,) and set(a.sensitivity) == {"code", "feat"}
+    assert a.open_loop.latent_mse.shape == (4,) and len(a.open_loop.start) == 3 * 3
+    assert set(a.evaluation) == {"train", "test"} and len(a.evaluation["test"].returns) == 2
+    json.dumps(a.summary())
+    tick = time.perf_counter()
+    again = analyze_checkpoint(checkpoints["tpc"], FAST)
+    assert time.perf_counter() - tick < 1.0, again.timings
+    assert all(again.cached[k] for k in ("rollouts", "probe", "pca", "evaluation")), again.cached
+    np.testing.assert_array_equal(again.latents.code, a.latents.code)
+    assert again.sensitivity == a.sensitivity
+    shared = shared_trajectory(analyses)
+    assert shared.labels == ["tpc", "dreamer"] and len(shared.reconstructions) == 2
+    assert shared.reconstructions[1].shape == shared.frames.shape and shared.errors[0] == a.probe_errors
+    windows = shared_open_loop(analyses, shared, start=2)
+    assert windows[0][1].shape == (3 + 4, 64, 64, 3)
+    paths = [reconstruction_figure(shared.frames, shared.reconstructions, shared.labels, tmp_path / "r.png"),
+             pca_figure([a.pca.project(a.reference_latents.code[0])], [a.pca.project(a.changed_latents.code[0])],
+                        ["tpc"], [a.sensitivity["code"].ratio], [a.pca.explained_variance_ratio], tmp_path / "p.png"),
+             open_loop_figure([x.open_loop for x in analyses], shared.labels, tmp_path / "o.png"),
+             returns_figure([x.evaluation for x in analyses], shared.labels, tmp_path / "e.png")]
+    assert all(p.stat().st_size > 1000 for p in paths)
+    # standard-background episodes: the pairs are re-rendered under video, the PCA is still fitted on 'none'
+    std = analyze_checkpoint(checkpoints["tpc"], dataclasses.replace(FAST, background="none", episodes=2,
+                                                                      eval_episodes=0))
+    assert std.rendered_background == "video" and std.settings.changed_background == "video"
+    np.testing.assert_array_equal(std.reference_latents.code, std.latents.code[std.held_out])
+    assert std.sensitivity["code"].ratio > 0 and std.evaluation == {}
+
+
+def test_bad_inputs_raise_clear_errors(checkpoints, tmp_path) -> None:
+    with pytest.raises(CheckpointError, match="no such"):
+        analyze_checkpoint(tmp_path / "missing.safetensors", FAST)
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(checkpoints["tpc"].read_bytes()[:1000])
+    with pytest.raises(CheckpointError):
+        analyze_checkpoint(corrupt, FAST)
+    for change, match in (({"episodes": 1}, "episodes"), ({"observe": 0}, "observe"), ({"horizon": 30}, "exceeds"),
+                          ({"held_out": 3}, "held_out"), ({"background": "sky"}, "background")):
+        with pytest.raises(ValueError, match=match):
+            analyze_checkpoint(checkpoints["tpc"], dataclasses.replace(FAST, **change))
+    with pytest.raises(ValueError):
+        Latents(*(np.zeros((1, 2, 3)),) * 5).features("bogus")
+
+
+def test_cli_writes_figures_and_json(checkpoints, tmp_path, capsys) -> None:
+    out = tmp_path / "report"
+    cmd = [sys.executable, "-m", "tpc_core.analyze", str(checkpoints["tpc"]), str(checkpoints["dreamer"]),
+           "--background", "random", "--episodes", "3", "--held-out", "1", "--eval-episodes", "2", "--observe", "3",
+           "--horizon", "4", "--stride", "5", "--probe-epochs", "2", "--probe-batch", "16", "--out", str(out),
+           "--no-progress"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "tpc: probe MSE fg" in res.stdout and "dreamer: probe MSE fg" in res.stdout
+    for name in FIGURES:
+        assert (out / name).stat().st_size > 1000, name
+    doc = json.loads((out / "analysis.json").read_text())
+    assert [c["label"] for c in doc["checkpoints"]] == ["tpc", "dreamer"]
+    c = doc["checkpoints"][0]
+    for key in ("probe", "pca", "background_sensitivity", "open_loop", "evaluation", "shared_trajectory_errors"):
+        assert key in c, key
+    assert len(c["open_loop"]["latent_nmse"]) == 4 and c["evaluation"]["test"]["episodes"] == 2
+    with pytest.raises(SystemExit) as bad:
+        main([str(tmp_path / "nope.safetensors"), "--out", str(out)])
+    assert bad.value.code == 2 and "no such checkpoint" in capsys.readouterr().err
+
+
+def test_cli_help_lists_every_flag() -> None:
+    text = build_parser().format_help()
+    for flag in ("--background", "--episodes", "--out", "--policy", "--observe", "--horizon", "--probe-epochs",
+                 "--probe-frames", "--eval-episodes", "--no-cache", "--threads", "--latent"):
+        assert flag in text, flag

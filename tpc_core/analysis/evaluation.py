@@ -1,0 +1,74 @@
+"""Evaluation: mean and std of the return of the noise-free mode policy over N episodes, on the train and
+the held-out test clip sets (paper sec. 5.2 evaluates on natural videos the agent was not trained on)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..agent import Agent
+from ..config import EnvConfig
+from ..rollout import run_episode
+from .rollouts import env_from_config
+
+#: Backgrounds drawn from clip sets: only these differ between the train and test splits.
+CLIP_BACKGROUNDS = ("video", "random")
+SPLITS = ("train", "test")
+
+
+@dataclass(frozen=True, eq=False)
+class EvalResult:
+    """Returns of ``len(returns)`` episodes of one (background, split); ``std`` is the population std."""
+
+    background: str
+    split: str
+    returns: np.ndarray  # (N,)
+    mean: float
+    std: float
+
+    @staticmethod
+    def of(background: str, split: str, returns: np.ndarray | list[float]) -> EvalResult:
+        r = np.asarray(returns, np.float64)
+        return EvalResult(background, split, r, float(r.mean()), float(r.std()))
+
+    def summary(self) -> dict[str, object]:
+        return {"background": self.background, "split": self.split, "episodes": int(len(self.returns)),
+                "mean": self.mean, "std": self.std, "returns": self.returns.tolist()}
+
+
+def evaluate_returns(agent: Agent, env_cfg: EnvConfig, episodes: int, background: str | None = None,
+                     split: str = "test", seed: int = 0, progress: bool = False) -> EvalResult:
+    """Undiscounted returns of ``episodes`` whole episodes (seeded env sequence) of the mode policy."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be train or test, got {split!r}")
+    env = env_from_config(env_cfg, background, split, seed)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"evaluating ({env.background}, {split})", unit="episode")
+    returns = []
+    try:
+        for _ in range(episodes):
+            returns.append(run_episode(env, agent, explore=False)[1])
+            if bar is not None:
+                bar.update(1)
+    finally:
+        env.close()
+        if bar is not None:
+            bar.close()
+    return EvalResult.of(env.background, split, returns)
+
+
+def evaluate_splits(agent: Agent, env_cfg: EnvConfig, episodes: int, background: str | None = None,
+                    seed: int = 0, progress: bool = False) -> dict[str, EvalResult]:
+    """Train and test split results. Backgrounds without clip sets (none, motion) look the same on both
+    splits, so they are evaluated once and reported for both."""
+    bg = env_cfg.background if background is None else background
+    train = evaluate_returns(agent, env_cfg, episodes, bg, "train", seed, progress)
+    if bg not in CLIP_BACKGROUNDS:
+        return {"train": train, "test": EvalResult.of(bg, "test", train.returns)}
+    return {"train": train, "test": evaluate_returns(agent, env_cfg, episodes, bg, "test", seed, progress)}

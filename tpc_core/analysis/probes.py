@@ -1,0 +1,243 @@
+"""Probe decoders (paper sec. 5.4 and appendix "Reconstructions in the natural background setting"):
+a :class:`~tpc_core.nets.ConvDecoder` fitted *after* training on frozen, detached latent features to
+reconstruct the observation. A probe is not part of the world model: it only ever sees numpy features, so
+no gradient can reach the model. What it can reconstruct shows what the representation kept; the error is
+reported separately on foreground (agent) and background pixels using the exact masks.
+
+Probes are saved beside the checkpoint as ``<stem>.probe-<background>.safetensors`` (safetensors + JSON
+metadata, no pickle) and reused when their ``key`` (checkpoint hash + data + settings) matches.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from torch import nn
+
+from ..checkpoint import CheckpointError
+from ..nets import ConvDecoder, preprocess
+
+PROBE_FORMAT = "tpc-probe"
+PROBE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ProbeSettings:
+    """How a probe is fitted. ``max_frames`` subsamples the training frames (uniformly, seeded)."""
+
+    epochs: int = 6
+    batch: int = 64
+    lr: float = 1e-3
+    max_frames: int = 8000
+    depth: int = 0  # conv depth of the decoder; 0: the checkpoint's model depth
+    feature: str = "feat"  # latent features decoded: feat ([s, h]) | code (s) | deter (h)
+    precision: str = "auto"  # auto (the checkpoint's) | fp32 | bf16-conv (bf16 autocast + channels_last)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ProbeErrors:
+    """Pixel MSE in the model's input scale (pixel / 255, i.e. [-0.5, 0.5]), averaged over every pixel and
+    channel of the region across all frames: ``mse`` over whole frames, ``foreground``/``background`` over
+    the mask's agent/background pixels (nan when a region is empty)."""
+
+    mse: float
+    foreground: float
+    background: float
+    foreground_fraction: float
+    frames: int
+
+
+class Probe(nn.Module):
+    """A ConvDecoder on standardised features (mean/std of the training features are buffers)."""
+
+    def __init__(self, feat_dim: int, depth: int, channels_last: bool = False):
+        super().__init__()
+        self.feat_dim, self.depth = feat_dim, depth
+        self.decoder = ConvDecoder(feat_dim, depth)
+        self.register_buffer("feat_mean", torch.zeros(feat_dim))
+        self.register_buffer("feat_std", torch.ones(feat_dim))
+        self.channels_last = channels_last
+        self.decoder.channels_last = channels_last
+        if channels_last:
+            self.to(memory_format=torch.channels_last)
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """bf16 autocast when built for bf16 (channels_last), as the world model's conv nets."""
+        if not self.channels_last:
+            return contextlib.nullcontext()
+        return torch.autocast(self.feat_mean.device.type, dtype=torch.bfloat16)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """(M, F) features -> (M, 3, 64, 64) image in [-0.5, 0.5] scale (unclamped)."""
+        with self.autocast():
+            return self.decoder((feat - self.feat_mean) / self.feat_std).float()
+
+    @torch.no_grad()
+    def decode(self, features: np.ndarray, chunk: int = 512) -> np.ndarray:
+        """Features ``(..., F)`` -> uint8 frames ``(..., 64, 64, 3)``."""
+        flat = torch.as_tensor(features.reshape(-1, features.shape[-1]), dtype=torch.float32)
+        device = self.feat_mean.device
+        out = [self(flat[i:i + chunk].to(device)).clamp(-0.5, 0.5).cpu() for i in range(0, len(flat), chunk)]
+        image = torch.cat(out) if out else torch.zeros(0, 3, 64, 64)
+        image = ((image + 0.5) * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
+        return image.reshape(*features.shape[:-1], *image.shape[1:])
+
+
+def _flat(features: np.ndarray, frames: np.ndarray, masks: np.ndarray | None = None):
+    f = features.reshape(-1, features.shape[-1])
+    x = frames.reshape(-1, *frames.shape[-3:])
+    if len(f) != len(x):
+        raise ValueError(f"{len(f)} feature vectors but {len(x)} frames")
+    if x.dtype != np.uint8:
+        raise ValueError(f"frames must be uint8, got {x.dtype}")
+    m = None if masks is None else masks.reshape(-1, *masks.shape[-2:])
+    return f, x, m
+
+
+def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings = ProbeSettings(),
+              default_depth: int = 16, default_precision: str = "fp32", progress: bool = False
+              ) -> tuple[Probe, dict[str, Any]]:
+    """Fit a probe to reconstruct ``frames (..., 64, 64, 3)`` from detached ``features (..., F)`` by MSE
+    (the Gaussian log-likelihood of Dreamer's decoder up to constants). Returns the probe and fit info.
+
+    ``default_depth``/``default_precision`` (the checkpoint's) apply where the settings say 0/auto.
+    """
+    f, x, _ = _flat(features, frames)
+    precision = default_precision if settings.precision == "auto" else settings.precision
+    channels_last = precision != "fp32"
+    if len(f) < 2:
+        raise ValueError("a probe needs at least 2 frames to fit")
+    if settings.epochs < 1 or settings.batch < 1 or settings.max_frames < 2:
+        raise ValueError(f"probe settings out of range: {settings}")
+    rng = np.random.default_rng(settings.seed)
+    if len(f) > settings.max_frames:
+        keep = np.sort(rng.choice(len(f), settings.max_frames, replace=False))
+        f, x = f[keep], x[keep]
+    gen = torch.Generator().manual_seed(settings.seed)
+    with torch.random.fork_rng():
+        torch.manual_seed(settings.seed)
+        probe = Probe(f.shape[-1], settings.depth or default_depth, channels_last)
+    feats = torch.as_tensor(f, dtype=torch.float32)
+    probe.feat_mean.copy_(feats.mean(0))
+    probe.feat_std.copy_(feats.std(0).clamp_min(1e-6) if len(f) > 1 else torch.ones(f.shape[-1]))
+    opt = torch.optim.Adam(probe.parameters(), lr=settings.lr)
+    frames_t = torch.as_tensor(x)
+    steps = settings.epochs * math.ceil(len(f) / settings.batch)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc="fitting probe", unit="batch")
+    losses: list[float] = []
+    tick = time.time()
+    probe.train()
+    try:
+        for _ in range(settings.epochs):
+            order = torch.randperm(len(f), generator=gen)
+            total = 0.0
+            for i in range(0, len(f), settings.batch):
+                idx = order[i:i + settings.batch]
+                target = preprocess(frames_t[idx])
+                if channels_last:
+                    target = target.contiguous(memory_format=torch.channels_last)
+                loss = (probe(feats[idx]) - target).square().mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(idx)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(mse=f"{float(loss.detach()):.4f}")
+            losses.append(total / len(f))
+    finally:
+        if bar is not None:
+            bar.close()
+    probe.eval()
+    info = {"frames": int(len(f)), "epochs": settings.epochs, "train_mse": losses, "precision": precision,
+            "seconds": round(time.time() - tick, 2)}
+    return probe, info
+
+
+def region_errors(recon: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> ProbeErrors:
+    """Foreground/background MSE of reconstructions (0..255, broadcastable to the frames) against uint8
+    frames (see :class:`ProbeErrors`)."""
+    err = ((np.asarray(recon, np.float32) - frames.astype(np.float32)) / 255.0) ** 2  # (M, H, W, 3)
+    err = err.sum(-1)
+    fg = masks.astype(bool)
+    n_fg, n_all = int(fg.sum()), fg.size
+    fg_sum, all_sum = float(err[fg].sum()), float(err.sum())
+    nan = float("nan")
+    return ProbeErrors(mse=all_sum / (3 * n_all),
+                       foreground=fg_sum / (3 * n_fg) if n_fg else nan,
+                       background=(all_sum - fg_sum) / (3 * (n_all - n_fg)) if n_all > n_fg else nan,
+                       foreground_fraction=n_fg / n_all, frames=int(len(frames)))
+
+
+def probe_errors(probe: Probe, features: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> ProbeErrors:
+    """Reconstruction error of ``probe`` on foreground and background pixels (masks True = agent)."""
+    f, x, m = _flat(features, frames, masks)
+    return region_errors(probe.decode(f), x, m)
+
+
+def mean_frame_errors(train_frames: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> ProbeErrors:
+    """Errors of the no-information baseline that predicts the mean training frame everywhere: a probe
+    whose region error is near this one has found nothing about that region in the latents."""
+    mean = train_frames.reshape(-1, *train_frames.shape[-3:]).mean(0, dtype=np.float64)
+    x = frames.reshape(-1, *frames.shape[-3:])
+    return region_errors(mean[None], x, masks.reshape(-1, *masks.shape[-2:]))
+
+
+# ------------------------------------------------------------------------------------------ files
+def probe_path(checkpoint: str | os.PathLike, background: str) -> Path:
+    """``<checkpoint dir>/<checkpoint stem>.probe-<background>.safetensors``."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(f"{checkpoint.stem}.probe-{background}.safetensors")
+
+
+def save_probe(path: str | os.PathLike, probe: Probe, meta: dict[str, Any]) -> Path:
+    """Write the probe weights and ``meta`` (JSON-able) atomically."""
+    path = Path(path)
+    tensors = {k: v.detach().float().contiguous() for k, v in probe.state_dict().items()}
+    strings = {"format": PROBE_FORMAT, "version": str(PROBE_VERSION), "feat_dim": str(probe.feat_dim),
+               "depth": str(probe.depth), "channels_last": str(int(probe.channels_last)), "meta": json.dumps(meta)}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=strings)
+    os.replace(tmp, path)
+    return path
+
+
+def load_probe(path: str | os.PathLike) -> tuple[Probe, dict[str, Any]]:
+    """Read a probe file; a missing, corrupt or foreign file raises :class:`CheckpointError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such probe file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            strings = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+        if strings.get("format") != PROBE_FORMAT or strings.get("version") != str(PROBE_VERSION):
+            raise CheckpointError(f"{path}: not a {PROBE_FORMAT} v{PROBE_VERSION} file")
+        probe = Probe(int(strings["feat_dim"]), int(strings["depth"]), bool(int(strings["channels_last"])))
+        probe.load_state_dict(tensors, strict=True)
+        meta = json.loads(strings["meta"])
+    except (SafetensorError, OSError, RuntimeError, ValueError, KeyError) as e:
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f"{path}: not a readable probe file: {e}") from e
+    return probe.eval(), meta
+
+
+def settings_dict(settings: ProbeSettings) -> dict[str, Any]:
+    return asdict(settings)

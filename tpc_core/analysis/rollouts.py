@@ -1,0 +1,216 @@
+"""Rollouts for analysis: frames, masks, actions, rewards and physics states of whole episodes, and the
+posterior latents of any frame sequence filtered through an agent's world model.
+
+Arrays are batch-major ``(N episodes, T steps, ...)``; ``actions[:, t]`` led to ``frames[:, t]`` (zeros at
+t = 0), ``rewards[:, t]`` was received on arriving at ``frames[:, t]`` (0 at t = 0), as in the replay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..agent import Agent
+from ..config import EnvConfig
+from ..nets import preprocess
+from ..rollout import to_env_action
+from ..rssm import Latent
+
+POLICIES = ("agent", "random")
+
+
+@dataclass(frozen=True, eq=False)
+class Latents:
+    """Posterior RSSM states of episodes (numpy, ``(N, T, ...)``), filtered without smoothing noise.
+
+    ``code`` is s_t: the encoder's code E(o_t) for TPC, the posterior mean for Dreamer/CVRL; ``feed`` is what
+    the GRU and the heads saw (equal to ``code`` here); ``embed`` is the conv encoder's output.
+    """
+
+    deter: np.ndarray  # (N, T, D) h_t
+    code: np.ndarray  # (N, T, C) s_t
+    feed: np.ndarray  # (N, T, C)
+    prior_mean: np.ndarray  # (N, T, C) mean of p(s_t | h_t)
+    prior_std: np.ndarray  # (N, T, C)
+    embed: np.ndarray | None = None  # (N, T, E) conv embedding of the frame
+
+    def feat(self) -> np.ndarray:
+        """``[feed, h]``: the features the reward, actor and value heads (and Dreamer's decoder) read."""
+        return np.concatenate([self.feed, self.deter], -1)
+
+    def features(self, kind: str = "code") -> np.ndarray:
+        """``code`` (s_t), ``deter`` (h_t) or ``feat`` ([s_t, h_t])."""
+        if kind == "feat":
+            return self.feat()
+        if kind in ("code", "deter"):
+            return getattr(self, kind)
+        raise ValueError(f"latent kind must be code, deter or feat, got {kind!r}")
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+
+    def episodes(self, index: slice | list[int] | np.ndarray) -> Latents:
+        """A subset of episodes."""
+        return Latents(**{k: v[index] for k, v in self.arrays().items()})
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """Whole episodes of one environment setting (see the module docstring for the alignment)."""
+
+    frames: np.ndarray  # (N, T, H, W, 3) uint8 observations
+    masks: np.ndarray  # (N, T, H, W) bool, True = agent (foreground)
+    actions: np.ndarray  # (N, T, A) float32 in [-1, 1]
+    rewards: np.ndarray  # (N, T) float32
+    physics: np.ndarray  # (N, T, S) float64 env.physics_state() at each frame
+    returns: np.ndarray  # (N,) undiscounted episode returns
+    task: str
+    background: str
+    split: str
+    policy: str
+    seed: int
+    latents: Latents | None = None  # the agent's posterior latents of ``frames`` when an agent was given
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(episodes, steps)."""
+        return self.frames.shape[0], self.frames.shape[1]
+
+    def episodes(self, index: slice | list[int] | np.ndarray) -> Rollout:
+        arrays = {k: getattr(self, k)[index] for k in ("frames", "masks", "actions", "rewards", "physics", "returns")}
+        latents = self.latents.episodes(index) if self.latents is not None else None
+        return dataclasses.replace(self, **arrays, latents=latents)
+
+
+def env_from_config(env_cfg: EnvConfig, background: str | None = None, split: str = "train", seed: int = 0):
+    """A :class:`~tpc_core.envs.PixelEnv` with the checkpoint's env settings, optionally another background."""
+    from ..envs import make_env
+
+    return make_env(env_cfg.task, env_cfg.background if background is None else background,
+                    image_size=env_cfg.image_size, action_repeat=env_cfg.action_repeat, seed=seed, split=split,
+                    video_dir=env_cfg.video_dir, mask_mode=env_cfg.mask_mode, episode_steps=env_cfg.episode_steps)
+
+
+def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, background: str | None = None,
+                     split: str = "train", policy: str = "agent", seed: int = 0, progress: bool = False) -> Rollout:
+    """Run ``episodes`` whole episodes with the agent's noise-free mode policy (``policy="agent"``) or uniform
+    random actions (``policy="random"``, seeded by ``seed``), recording physics states for re-rendering.
+
+    With an agent (either policy) the frames are also filtered through its world model (``Rollout.latents``).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    if agent is None and policy == "agent":
+        raise ValueError("policy='agent' needs an agent (pass policy='random' to act at random)")
+    rng = np.random.default_rng(seed)
+    env = env_from_config(env_cfg, background, split, seed)
+    data: dict[str, list] = {k: [] for k in ("frames", "masks", "actions", "rewards", "physics")}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"rollouts ({env.background}, {split})", unit="episode")
+    try:
+        for _ in range(episodes):
+            step, state = env.reset(), None
+            ep = {"frames": [step.obs], "masks": [step.mask], "actions": [np.zeros(env.action_dim, np.float32)],
+                  "rewards": [0.0], "physics": [env.physics_state()]}
+            while not step.last:
+                if policy == "random":
+                    action = rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
+                else:
+                    action_t, state, _ = agent.act(torch.as_tensor(step.obs[None]), state, explore=False)
+                    action = action_t[0].cpu().numpy().astype(np.float32)
+                step = env.step(to_env_action(action, env.action_low, env.action_high))
+                for key, value in (("frames", step.obs), ("masks", step.mask), ("actions", action),
+                                   ("rewards", step.reward), ("physics", env.physics_state())):
+                    ep[key].append(value)
+            for key, values in ep.items():
+                data[key].append(np.stack(values) if key != "rewards" else np.asarray(values, np.float32))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        env.close()
+        if bar is not None:
+            bar.close()
+    arrays = {k: np.stack(v) for k, v in data.items()}
+    latents = filter_frames(agent, arrays["frames"], arrays["actions"]) if agent is not None else None
+    return Rollout(**arrays, returns=arrays["rewards"].sum(1).astype(np.float64), task=env_cfg.task,
+                   background=env.background, split=split, policy=policy, seed=seed, latents=latents)
+
+
+def rerender(env_cfg: EnvConfig, physics: np.ndarray, background: str, split: str = "train", seed: int = 0
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The same physical states seen under another background: ``physics (N, T, S)`` -> frames
+    ``(N, T, H, W, 3)`` and masks ``(N, T, H, W)`` via ``env.render_state(state, background, t)``."""
+    if physics.ndim != 3:
+        raise ValueError(f"physics must be (episodes, steps, state), got shape {physics.shape}")
+    env = env_from_config(env_cfg, background, split, seed)
+    try:
+        out = [[env.render_state(s, background, t) for t, s in enumerate(ep)] for ep in physics]
+    finally:
+        env.close()
+    frames = np.stack([np.stack([f.obs for f in ep]) for ep in out])
+    masks = np.stack([np.stack([f.mask for f in ep]) for ep in out])
+    return frames, masks
+
+
+def obs_inputs(agent: Agent, frames: np.ndarray, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """Conv embeddings ``(..., E)`` and posterior inputs ``(..., X)`` (the code E(o_t) for a deterministic
+    posterior, the embedding for a stochastic one) of uint8 frames ``(..., H, W, 3)``."""
+    flat = frames.reshape(-1, *frames.shape[-3:])
+    embeds, inputs = [], []
+    with torch.no_grad():
+        for i in range(0, len(flat), chunk):
+            x = torch.as_tensor(flat[i:i + chunk], device=agent.device)
+            embed = agent.wm.embed(preprocess(x))
+            embeds.append(embed.cpu().numpy())
+            inputs.append(agent.wm.obs_input(embed).cpu().numpy())
+    lead = frames.shape[:-3]
+    return (np.concatenate(embeds).reshape(*lead, -1).astype(np.float32),
+            np.concatenate(inputs).reshape(*lead, -1).astype(np.float32))
+
+
+def filter_inputs(agent: Agent, inputs: np.ndarray, actions: np.ndarray, embed: np.ndarray | None = None
+                  ) -> Latents:
+    """Filter posterior inputs ``(N, T, X)`` (see :func:`obs_inputs`) with ``actions (N, T, A)`` from the
+    initial state: posterior means, no smoothing noise (as :meth:`Agent.act` does)."""
+    if inputs.shape[:2] != actions.shape[:2]:
+        raise ValueError(f"inputs {inputs.shape[:2]} and actions {actions.shape[:2]} differ in (episodes, steps)")
+    rssm, device = agent.wm.rssm, agent.device
+    obs_in = torch.as_tensor(inputs, dtype=torch.float32, device=device).transpose(0, 1)
+    act = torch.as_tensor(actions, dtype=torch.float32, device=device).transpose(0, 1)
+    out = []
+    with torch.no_grad():
+        state = rssm.initial(obs_in.shape[1], device)
+        for t in range(obs_in.shape[0]):
+            state = rssm.obs_step(state, act[t], obs_in[t], sample=False, smooth=False)
+            out.append(state)
+    seq = Latent.stack(out, 1)  # (N, T, ...)
+    return Latents(seq.deter.cpu().numpy(), seq.code.cpu().numpy(), seq.feed.cpu().numpy(),
+                   seq.prior_mean.cpu().numpy(), seq.prior_std.cpu().numpy(), embed)
+
+
+def filter_frames(agent: Agent, frames: np.ndarray, actions: np.ndarray) -> Latents:
+    """Posterior latents of arbitrary frames ``(N, T, H, W, 3)`` (e.g. re-rendered ones) given the actions
+    ``(N, T, A)`` that led to them. A single episode ``(T, H, W, 3)`` with ``(T, A)`` is accepted too."""
+    if frames.ndim == 4:
+        frames, actions = frames[None], actions[None]
+    if frames.ndim != 5 or frames.dtype != np.uint8:
+        raise ValueError(f"frames must be uint8 (N, T, H, W, 3), got {frames.dtype} {frames.shape}")
+    embed, inputs = obs_inputs(agent, frames)
+    return filter_inputs(agent, inputs, actions, embed)
+
+
+def posterior_inputs(agent: Agent, latents: Latents) -> np.ndarray:
+    """What the posterior consumed at each step: the code (deterministic) or the stored embedding."""
+    if agent.wm.rssm.posterior == "deterministic":
+        return latents.code
+    if latents.embed is None:
+        raise ValueError("a stochastic-posterior agent needs Latents.embed (use filter_frames)")
+    return latents.embed

@@ -6,6 +6,16 @@ import numpy as np
 import torch
 
 from .agent import Agent
+from .config import EnvConfig
+
+
+def env_from_config(env_cfg: EnvConfig, background: str | None = None, split: str = "train", seed: int = 0):
+    """A :class:`~tpc_core.envs.PixelEnv` with a config's env settings, optionally another background."""
+    from .envs import make_env
+
+    return make_env(env_cfg.task, env_cfg.background if background is None else background,
+                    image_size=env_cfg.image_size, action_repeat=env_cfg.action_repeat, seed=seed, split=split,
+                    video_dir=env_cfg.video_dir, mask_mode=env_cfg.mask_mode, episode_steps=env_cfg.episode_steps)
 
 
 def to_env_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -13,17 +23,18 @@ def to_env_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.n
     return low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
 
 
-def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generator | None = None
-                ) -> tuple[dict[str, np.ndarray], float]:
+def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generator | None = None,
+                physics: bool = False) -> tuple[dict[str, np.ndarray], float]:
     """One whole episode. ``agent=None`` acts uniformly at random (prefill) with ``rng``.
 
-    Returns the replay episode (``obs``, ``action``, ``reward``, ``mask``; see :mod:`tpc_core.replay`) and
-    the undiscounted return.
+    Returns the replay episode (``obs``, ``action``, ``reward``, ``mask``; see :mod:`tpc_core.replay`, plus
+    ``physics``, the full physics state of every step, when asked) and the undiscounted return.
     """
     rng = rng if rng is not None else np.random.default_rng()
     step = env.reset()
     zero = np.zeros(env.action_dim, np.float32)
     obs, masks, actions, rewards = [step.obs], [step.mask], [zero], [0.0]
+    states = [env.physics_state()] if physics else None
     state = None
     while not step.last:
         if agent is None:
@@ -37,6 +48,10 @@ def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generato
         masks.append(step.mask)
         actions.append(action)
         rewards.append(step.reward)
+        if states is not None:
+            states.append(env.physics_state())
     episode = {"obs": np.stack(obs), "action": np.stack(actions), "reward": np.asarray(rewards, np.float32),
                "mask": np.stack(masks)}
+    if states is not None:
+        episode["physics"] = np.stack(states)
     return episode, float(np.sum(rewards))

@@ -23,9 +23,8 @@ from . import checkpoint
 from .agent import Agent
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, make_config, to_dict
-from .envs import make_env
 from .replay import Replay
-from .rollout import run_episode
+from .rollout import env_from_config, run_episode
 
 CHECKPOINT = "checkpoint.safetensors"
 
@@ -36,9 +35,7 @@ def eval_split(cfg: Config) -> str:
 
 
 def env_for(cfg: Config, seed: int, split: str = "train"):
-    e = cfg.env
-    return make_env(e.task, e.background, image_size=e.image_size, action_repeat=e.action_repeat, seed=seed,
-                    split=split, video_dir=e.video_dir, mask_mode=e.mask_mode, episode_steps=e.episode_steps)
+    return env_from_config(cfg.env, split=split, seed=seed)
 
 
 def to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
@@ -47,11 +44,9 @@ def to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, to
 
 def evaluate(agent: Agent, cfg: Config, episodes: int, seed: int, split: str | None = None) -> list[float]:
     """Returns of ``episodes`` noise-free episodes of the agent's mode policy."""
-    env = env_for(cfg, seed, split or eval_split(cfg))
-    try:
-        return [run_episode(env, agent, explore=False)[1] for _ in range(episodes)]
-    finally:
-        env.close()
+    from .analysis.evaluation import evaluate_returns
+
+    return evaluate_returns(agent, cfg.env, episodes, split=split or eval_split(cfg), seed=seed).returns.tolist()
 
 
 def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:

@@ -9,8 +9,7 @@ import numpy as np
 
 from ..agent import Agent
 from ..config import EnvConfig
-from ..rollout import run_episode
-from .rollouts import env_from_config
+from ..rollout import env_from_config, run_episode
 
 #: Backgrounds drawn from clip sets: only these differ between the train and test splits.
 CLIP_BACKGROUNDS = ("video", "random")

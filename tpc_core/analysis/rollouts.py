@@ -16,7 +16,7 @@ import torch
 from ..agent import Agent
 from ..config import EnvConfig
 from ..nets import preprocess
-from ..rollout import to_env_action
+from ..rollout import env_from_config, run_episode
 from ..rssm import Latent
 
 POLICIES = ("agent", "random")
@@ -85,15 +85,6 @@ class Rollout:
         return dataclasses.replace(self, **arrays, latents=latents)
 
 
-def env_from_config(env_cfg: EnvConfig, background: str | None = None, split: str = "train", seed: int = 0):
-    """A :class:`~tpc_core.envs.PixelEnv` with the checkpoint's env settings, optionally another background."""
-    from ..envs import make_env
-
-    return make_env(env_cfg.task, env_cfg.background if background is None else background,
-                    image_size=env_cfg.image_size, action_repeat=env_cfg.action_repeat, seed=seed, split=split,
-                    video_dir=env_cfg.video_dir, mask_mode=env_cfg.mask_mode, episode_steps=env_cfg.episode_steps)
-
-
 def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, background: str | None = None,
                      split: str = "train", policy: str = "agent", seed: int = 0, progress: bool = False) -> Rollout:
     """Run ``episodes`` whole episodes with the agent's noise-free mode policy (``policy="agent"``) or uniform
@@ -115,23 +106,13 @@ def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, 
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc=f"rollouts ({env.background}, {split})", unit="episode")
+    actor = agent if policy == "agent" else None
+    keys = {"frames": "obs", "masks": "mask", "actions": "action", "rewards": "reward", "physics": "physics"}
     try:
         for _ in range(episodes):
-            step, state = env.reset(), None
-            ep = {"frames": [step.obs], "masks": [step.mask], "actions": [np.zeros(env.action_dim, np.float32)],
-                  "rewards": [0.0], "physics": [env.physics_state()]}
-            while not step.last:
-                if policy == "random":
-                    action = rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
-                else:
-                    action_t, state, _ = agent.act(torch.as_tensor(step.obs[None]), state, explore=False)
-                    action = action_t[0].cpu().numpy().astype(np.float32)
-                step = env.step(to_env_action(action, env.action_low, env.action_high))
-                for key, value in (("frames", step.obs), ("masks", step.mask), ("actions", action),
-                                   ("rewards", step.reward), ("physics", env.physics_state())):
-                    ep[key].append(value)
-            for key, values in ep.items():
-                data[key].append(np.stack(values) if key != "rewards" else np.asarray(values, np.float32))
+            episode, _ = run_episode(env, actor, explore=False, rng=rng, physics=True)
+            for key, name in keys.items():
+                data[key].append(episode[name])
             if bar is not None:
                 bar.update(1)
     finally:

@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install serve test lint bench demo clean
+.PHONY: install browser serve test lint bench demo clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,10 +18,19 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+# Debian chromium for the app's end-to-end browser test (never a downloaded browser build)
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium chromium-driver; }
+
 serve: install
+	$(PY) -m app serve
+
+demo: install
 	$(PY) -m tpc_core.envs.demo
 
-test: install
+test: install browser
 	$(PY) -m pytest -q
 
 lint: install

@@ -88,12 +88,14 @@ def test_dreamer_decoder_fits_a_fixed_batch():
             out = agent.wm(obs.transpose(0, 1), batch["action"].transpose(0, 1), batch["reward"].transpose(0, 1))
             return float(((out.decode(out.states.feat()) - out.image) ** 2).mean())
 
+    image = obs.float() / 255 - 0.5
+    mean_frame = float(((image - image.mean((0, 1))) ** 2).mean())  # what a decoder ignoring the latent gets
     start = mse()
     for _ in range(200):
         loss, _, _ = agent.model_loss(batch)
         agent._optimize("model", loss, list(agent.wm.parameters()))
     end = mse()
-    assert end < 0.1 * start and end < 0.01, (start, end)
+    assert end < 0.1 * start and end < 0.6 * mean_frame, (start, mean_frame, end)
 
 
 @pytest.mark.slow

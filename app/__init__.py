@@ -1,0 +1,1 @@
+"""The study app: `python -m app serve` (see README, "The study app")."""

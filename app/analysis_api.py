@@ -1,0 +1,181 @@
+"""The app's view of ``tpc_core.analysis``: one function per study, returning frozen dataclasses of numpy
+arrays that the UI draws. Each function takes loaded agents and recorded arrays (no UI).
+
+Filtering, probe decoders, open-loop imagination, PCA and background sensitivity are
+``tpc_core.analysis``'s; this module picks one window / one episode for the page and fits a quick probe
+when no probe file was saved beside the checkpoint (``python -m tpc_core.analyze`` saves one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# A quick probe for the page: fitted in seconds on the episodes the app collects (the analysis defaults,
+# 4 epochs over up to 6,000 frames, are for offline reports and take minutes on a CPU).
+PROBE_EPOCHS = 3
+PROBE_MAX_FRAMES = 1_500
+
+
+@dataclass(frozen=True, eq=False)
+class Imagination:
+    """One open-loop window: frames ``start .. start+observe-1`` observed, then ``horizon`` imagined."""
+
+    start: int  # first observed step
+    observe: int
+    real: np.ndarray  # (H, 64, 64, 3) uint8, steps start+observe ..
+    imagined: np.ndarray  # (H, 64, 64, 3) uint8, imagined features decoded through the probe
+    latent_error: np.ndarray  # (H,) ||imagined code - encoded code||
+    latent_nmse: np.ndarray  # (H,) squared code error / code variance (1: no better than the mean code)
+    real_reward: np.ndarray  # (H,)
+    imagined_reward: np.ndarray  # (H,) reward head on the imagined states
+
+    @property
+    def first(self) -> int:
+        """The first imagined step."""
+        return self.start + self.observe
+
+
+@dataclass(frozen=True, eq=False)
+class MethodLatents:
+    method: str
+    label: str
+    reference: np.ndarray  # (T, 3) PCA of codes under the background 'none'
+    moved: np.ndarray  # (T, 3) the same states under the chosen background, same PCA
+    explained: np.ndarray  # (3,) variance ratio of the axes
+    sensitivity: float  # background_sensitivity(...).ratio: 0 = ignores the background
+
+
+@dataclass(frozen=True, eq=False)
+class LatentStudy:
+    background: str
+    methods: tuple[MethodLatents, ...]
+    reward: np.ndarray  # (T,)
+
+    @property
+    def steps(self) -> int:
+        return len(self.reward)
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeRow:
+    method: str
+    label: str
+    recon: np.ndarray  # (N, 64, 64, 3) uint8
+    mse: float
+    foreground: float
+    background: float
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeStudy:
+    steps: np.ndarray  # (N,) time steps shown
+    truth: np.ndarray  # (N, 64, 64, 3) uint8
+    rows: tuple[ProbeRow, ...]
+    foreground_fraction: float
+
+
+def features(agent: Any, obs: np.ndarray, action: np.ndarray) -> Any:
+    """Posterior latents (:class:`tpc_core.analysis.rollouts.Latents`, one episode) of frames (T, H, W, 3)."""
+    from tpc_core.analysis.rollouts import filter_frames
+
+    return filter_frames(agent, obs, action).episodes(0)
+
+
+@dataclass(frozen=True, eq=False)
+class FeatureProbe:
+    """A probe that reads one kind of feature; ``decode`` takes the full features ``[s, h]`` (..., F)."""
+
+    probe: Any
+    kind: str  # feat | code | deter
+    code_dim: int
+
+    def decode(self, feat: np.ndarray) -> np.ndarray:
+        if self.kind == "code":
+            feat = feat[..., :self.code_dim]
+        elif self.kind == "deter":
+            feat = feat[..., self.code_dim:]
+        return self.probe.decode(np.ascontiguousarray(feat))
+
+
+def load_saved_probe(checkpoint: str | Path, background: str, agent: Any) -> FeatureProbe | None:
+    """The probe saved beside the checkpoint (``<stem>.probe-<background>.safetensors``), if it fits."""
+    from tpc_core.analysis.probes import load_probe, probe_path
+    from tpc_core.checkpoint import CheckpointError
+
+    path = probe_path(checkpoint, background)
+    if not path.is_file():
+        return None
+    try:
+        probe, meta = load_probe(path)
+    except CheckpointError:
+        return None
+    rssm = agent.wm.rssm
+    kind = meta.get("settings", {}).get("feature", "feat")
+    dims = {"feat": rssm.feat_dim, "code": rssm.code_dim, "deter": rssm.deter_dim}
+    return FeatureProbe(probe, kind, rssm.code_dim) if dims.get(kind) == probe.feat_dim else None
+
+
+def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray]) -> FeatureProbe:
+    """A probe decoder from features ``[s, h]`` to frames, fitted on detached latents of these episodes."""
+    import torch
+
+    from tpc_core.analysis.probes import ProbeSettings
+    from tpc_core.analysis.probes import fit_probe as fit
+
+    feats = np.concatenate([features(agent, o, a).feat() for o, a in zip(obs, action, strict=True)])
+    frames = np.concatenate(list(obs))
+    settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES)
+    with torch.random.fork_rng():
+        probe, _ = fit(feats, frames, settings, default_depth=agent.cfg.model.depth,
+                       default_precision=agent.cfg.train.precision)
+    return FeatureProbe(probe, "feat", agent.wm.rssm.code_dim)
+
+
+def imagine(agent: Any, probe: Any, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, start: int,
+            observe: int, horizon: int) -> Imagination:
+    """Open loop of one window of one episode (:func:`tpc_core.analysis.open_loop`, prior means)."""
+    from tpc_core.analysis.imagination import open_loop
+    from tpc_core.analysis.rollouts import filter_frames
+
+    lat = filter_frames(agent, obs, action)
+    ol = open_loop(agent, lat, action[None], reward[None], observe, horizon, [start])
+    steps = slice(start + observe, start + observe + horizon)
+    return Imagination(start, observe, obs[steps], probe.decode(ol.imagined_feat[0]),
+                       np.linalg.norm(ol.imagined_code[0] - ol.encoded_code[0], axis=-1), ol.latent_nmse,
+                       ol.real_reward[0].astype(np.float64), ol.imagined_reward[0].astype(np.float64))
+
+
+def latent_study(methods: Sequence[str], labels: Sequence[str], agents: Sequence[Any], reference_obs: np.ndarray,
+                 moved_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, background: str) -> LatentStudy:
+    """Codes of the same states without and with a background, one PCA per method fitted on both sets."""
+    from tpc_core.analysis.latents import background_sensitivity, fit_pca
+
+    out = []
+    for method, label, agent in zip(methods, labels, agents, strict=True):
+        ref = features(agent, reference_obs, action).code
+        mov = features(agent, moved_obs, action).code if moved_obs is not reference_obs else ref
+        pca = fit_pca(np.concatenate([ref, mov]), 3)
+        sens = background_sensitivity(ref, mov).ratio
+        out.append(MethodLatents(method, label, pca.project(ref), pca.project(mov),
+                                 pca.explained_variance_ratio, float(sens)))
+    return LatentStudy(background, tuple(out), reward.astype(np.float64))
+
+
+def probe_study(methods: Sequence[str], labels: Sequence[str], agents: Sequence[Any], probes: Sequence[Any],
+                obs: np.ndarray, mask: np.ndarray, action: np.ndarray, columns: int) -> ProbeStudy:
+    """Each probe's reconstruction of one episode, with foreground/background errors over all its frames."""
+    from tpc_core.analysis.probes import region_errors
+
+    shown = np.unique(np.linspace(0, len(obs) - 1, columns).round().astype(int))
+    rows = []
+    fraction = float(mask.mean())
+    for method, label, agent, probe in zip(methods, labels, agents, probes, strict=True):
+        recon = probe.decode(features(agent, obs, action).feat())
+        err = region_errors(recon, obs, mask)
+        rows.append(ProbeRow(method, label, recon[shown], err.mse, err.foreground, err.background))
+    return ProbeStudy(shown, obs[shown], tuple(rows), fraction)

@@ -1,0 +1,296 @@
+"""Gradio event handlers as plain functions of an :class:`AppContext` and the inputs; no layout here.
+
+Every handler validates what it receives (the page can be bypassed through the API), and turns any problem
+into a message: a ``gr.Warning`` toast plus a status Markdown starting with ``⚠️``, never a traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import tempfile
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gradio as gr
+import numpy as np
+
+from app import figures, video
+from app.catalog import AppError, Catalog, CheckpointInfo, check_choice, check_int
+from app.jobs import TrainJobs
+from app.session import MAX_STEPS, Session
+from app.viewer3d import COLOR_MODES, LatentViewer
+
+MAX_FPS = 60
+MAX_VIDEOS = 40  # rollout videos kept on disk (oldest removed first)
+TRIO = ("tpc", "spc", "dreamer")
+
+
+@dataclass
+class AppContext:
+    """What the handlers share; every field is safe to use from many visitors at once."""
+
+    catalog: Catalog
+    session: Session
+    jobs: TrainJobs
+    viewer: LatentViewer | None = None
+    video_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="tpc-app-videos-")))
+
+
+def warn(message: str) -> str:
+    """Show ``message`` as a toast (when inside a request) and return it as a status line."""
+    gr.Warning(message)
+    return f"⚠️ {message}"
+
+
+def friendly(n_outputs: int, status_index: int = -1) -> Callable:
+    """Wrap a handler so that an :class:`AppError` (or a bug) becomes a warning in its status output and
+    ``gr.skip()`` for the other outputs (they keep what they showed)."""
+
+    def wrap(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def inner(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(*args, **kwargs)
+            except AppError as e:
+                message = warn(str(e))
+            except Exception as e:  # noqa: BLE001 - a bug must not leave the page hanging
+                traceback.print_exc(file=sys.stderr)
+                message = warn(f"internal error ({type(e).__name__}: {e}); see the server log")
+            out = [gr.skip()] * n_outputs
+            out[status_index] = message
+            return tuple(out) if n_outputs > 1 else out[0]
+
+        return inner
+
+    return wrap
+
+
+def reporter(progress: Any) -> Callable[[str], None] | None:
+    """Turn a ``gr.Progress`` into the session's progress callback (a bar that fills as stages pass)."""
+    if progress is None:
+        return None
+    done = [0]
+
+    def say(what: str) -> None:
+        done[0] += 1
+        progress(1 - 0.7 ** done[0], desc=what)
+
+    return say
+
+
+# ---------------------------------------------------------------------------------------- checkpoints
+def choices(ctx: AppContext) -> list[tuple[str, str]]:
+    return [(i.label, i.path) for i in ctx.catalog.checkpoints()]
+
+
+def default_single(infos: list[CheckpointInfo]) -> str | None:
+    """The most trained checkpoint (ties: the first listed)."""
+    return max(infos, key=lambda i: i.env_steps).path if infos else None
+
+
+def default_trio(infos: list[CheckpointInfo]) -> list[str]:
+    """One checkpoint per method of TRIO (most trained first) on the task of the first match."""
+    ranked = sorted(infos, key=lambda i: (TRIO.index(i.method) if i.method in TRIO else 9, -i.env_steps))
+    if not ranked:
+        return []
+    task = ranked[0].task
+    picked: dict[str, str] = {}
+    for info in ranked:
+        if info.task == task and info.method not in picked:
+            picked[info.method] = info.path
+    return list(picked.values())[:3]
+
+
+def banner(ctx: AppContext) -> tuple[str, Any]:
+    """The top status line and whether to offer the 'train a debug checkpoint' button."""
+    infos, problems = ctx.catalog.scan()
+    missing = ctx.catalog.missing_message()
+    if missing:
+        return f"⚠️ {missing}", gr.update(visible=True)
+    text = f"{len(infos)} checkpoint(s) in `{ctx.catalog.checkpoint_dir}`"
+    if ctx.catalog.runs_dir is not None:
+        text += f" and `{ctx.catalog.runs_dir}`"
+    if problems:
+        text += ". ⚠️ Skipped: " + "; ".join(problems)
+    return text + ".", gr.update(visible=False)
+
+
+def refresh(ctx: AppContext) -> tuple:
+    """New choices for every checkpoint list, the reward weights, and the banner."""
+    infos = ctx.catalog.checkpoints()
+    opts = [(i.label, i.path) for i in infos]
+    single = gr.update(choices=opts, value=default_single(infos))
+    multi = gr.update(choices=opts, value=default_trio(infos))
+    scales = reward_scales(ctx)
+    return (single, single, multi, multi, gr.update(choices=scales, value=scales[0] if scales else None),
+            *banner(ctx))
+
+
+# ---------------------------------------------------------------------------------------- 1. rollout
+def _steps(ctx: AppContext, path: str, steps: Any) -> int:
+    """0 means the checkpoint's own episode length (capped at MAX_STEPS)."""
+    steps = check_int(steps, 0, MAX_STEPS, "steps")
+    return steps or ctx.session.episode_steps(path)
+
+
+def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, steps: Any, fps: Any
+            ) -> Iterator[tuple[Any, str, Any]]:
+    """Stream frames (image, status, None) while the policy acts, then (last frame, summary, video)."""
+    try:
+        ctx.catalog.info(path)
+        fps = check_int(fps, 1, MAX_FPS, "fps")
+        n = _steps(ctx, path, steps)
+        frames: list[np.ndarray] = []
+        tick = time.time()
+        last_yield = 0.0
+        episode = None
+        for item in ctx.session.stream_rollout(path, background, split, seed, n):
+            if not hasattr(item, "t"):
+                episode = item
+                break
+            frames.append(item.obs)
+            wait = last_yield + 1.0 / fps - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            last_yield = time.time()
+            yield video.upscale(item.obs), f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
+        elapsed = time.time() - tick
+        out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
+        video.write_mp4(episode.obs, out, fps=fps)
+        _prune(ctx.video_dir)
+        yield (video.upscale(episode.obs[-1]),
+               f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
+               f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", str(out))
+    except AppError as e:
+        yield gr.skip(), warn(str(e)), gr.skip()
+    except Exception as e:  # noqa: BLE001
+        traceback.print_exc(file=sys.stderr)
+        yield gr.skip(), warn(f"internal error ({type(e).__name__}: {e}); see the server log"), gr.skip()
+
+
+def _prune(folder: Path) -> None:
+    files = sorted(folder.glob("rollout-*.mp4"), key=lambda p: p.stat().st_mtime)
+    for f in files[:-MAX_VIDEOS]:
+        f.unlink(missing_ok=True)
+
+
+# ---------------------------------------------------------------------------------------- 2. imagination
+@friendly(3)
+def imagine(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
+            horizon: Any, progress: Any = None) -> tuple[Any, Any, str]:
+    """Rows real | imagined | error, a figure of latent and reward errors, and a status line."""
+    ctx.catalog.info(path)
+    n = _steps(ctx, path, steps)
+    im = ctx.session.imagination(path, background, split, seed, n, start, horizon, reporter(progress))
+    rows = [im.real, im.imagined, video.error_image(im.real, im.imagined)]
+    picture = video.with_row_labels(video.grid(rows, factor=2), ["real", "imagined", "error"])
+    status = (f"observed steps {im.start}-{im.first - 1}, then imagined {len(im.real)} steps with the recorded "
+              f"actions · latent error at the last step {im.latent_nmse[-1]:.2f} of the code variance · "
+              f"reward error {np.abs(im.imagined_reward - im.real_reward).mean():.3f}/step")
+    return picture, figures.imagination_figure(im), status
+
+
+# ---------------------------------------------------------------------------------------- 3. latents
+def viewer_html(ctx: AppContext, token: str, hostname: str = "127.0.0.1") -> str:
+    if ctx.viewer is None:
+        return "<p>The 3D view is off (no Viser server).</p>"
+    url = ctx.viewer.url(token, hostname)
+    return (f'<iframe id="viser-frame" src="{url}" title="Latent space (Viser)" '
+            'style="width:100%;height:520px;border:1px solid #ddd;border-radius:8px"></iframe>')
+
+
+@friendly(2)
+def latents(ctx: AppContext, token: Any, paths: Any, background: Any, split: Any, seed: Any, steps: Any,
+            color: Any, progress: Any = None) -> tuple[Any, str]:
+    """2D PCA figure, the 3D scene pushed to this session's Viser clients, and the shift per method."""
+    color = check_choice(color, COLOR_MODES, "colour")
+    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    n = _steps(ctx, infos[0].path, steps)
+    study = ctx.session.latents([i.path for i in infos], background, split, seed, n, reporter(progress))
+    if ctx.viewer is not None and isinstance(token, str) and token:
+        ctx.viewer.show(token, study, color)
+    table = "\n".join(f"| {m.method} | {m.sensitivity:.3f} | {m.label} |" for m in study.methods)
+    status = (f"Same {study.steps} states seen with background `none` and `{study.background}` "
+              f"(driven by {infos[0].method}'s policy). **Shift ratio**: distance a code moves when only the "
+              f"background changes, over the typical distance between two states (0 = ignores it).\n\n"
+              f"| method | shift | checkpoint |\n|---|---|---|\n{table}")
+    return figures.latent_figure(study, color), status
+
+
+# ---------------------------------------------------------------------------------------- 4. probes
+@friendly(2)
+def probes(ctx: AppContext, paths: Any, background: Any, seed: Any, steps: Any, progress: Any = None
+           ) -> tuple[Any, str]:
+    """Ground truth and each method's probe reconstruction of a held-out episode, with region errors."""
+    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    n = _steps(ctx, infos[0].path, steps)
+    study = ctx.session.probes([i.path for i in infos], background, seed, n, reporter(progress))
+    picture = video.grid([study.truth, *[r.recon for r in study.rows]], factor=2)
+    picture = video.with_row_labels(picture, ["truth", *[r.method for r in study.rows]])
+    table = "\n".join(f"| {r.method} | {r.foreground:.4f} | {r.background:.4f} | {r.mse:.4f} | {r.label} |"
+                      for r in study.rows)
+    status = (f"Probe decoders fitted after training on detached latents (`{background}` background, train "
+              f"clips), shown on a held-out episode (test clips); the agent covers "
+              f"{100 * study.foreground_fraction:.0f}% of the pixels. Columns: steps "
+              f"{', '.join(map(str, study.steps))}.\n\n| method | foreground MSE | background MSE | "
+              f"frame MSE | checkpoint |\n|---|---|---|---|---|\n{table}")
+    return picture, status
+
+
+# ---------------------------------------------------------------------------------------- 5. reward weight
+def reward_scales(ctx: AppContext) -> list[str]:
+    values = sorted({i.reward_scale for i in ctx.catalog.checkpoints() if np.isfinite(i.reward_scale)})
+    return [f"{v:g}" for v in values]
+
+
+@friendly(2)
+def reward_weight(ctx: AppContext, scale: Any) -> tuple[Any, str]:
+    """The checkpoints trained with reward weight ``scale`` and the return-vs-weight figure."""
+    infos = ctx.catalog.checkpoints()
+    if not infos:
+        raise AppError(ctx.catalog.missing_message() or "no checkpoints")
+    value = float(check_choice(scale, reward_scales(ctx), "reward weight λ4"))
+    picked = [i for i in infos if i.reward_scale == value]
+    rows = "\n".join(f"| {i.method} | {i.task} | {i.background} | {i.env_steps} | "
+                     f"{'—' if i.last_return is None else f'{i.last_return:.1f}'} | {i.name} |" for i in picked)
+    status = (f"**λ4 = {value:g}**: {len(picked)} checkpoint(s)\n\n| method | task | background | env steps | "
+              f"last eval return | name |\n|---|---|---|---|---|---|\n{rows}")
+    return figures.reward_figure(infos, value), status
+
+
+def start_training(ctx: AppContext, state: Any, preset: Any, method: Any, background: Any, scale: Any,
+                   steps: Any, seed: Any) -> tuple[Any, str, Any]:
+    """Launch a run; returns (session state with its id, status, timer update)."""
+    state = dict(state) if isinstance(state, dict) else {}
+    try:
+        job_id = ctx.jobs.start(preset, method, background, scale, steps, seed)
+    except AppError as e:
+        return state, warn(str(e)), gr.skip()
+    state["job"] = job_id
+    return state, f"started training run `{job_id}` ({preset}, {method}, background {background}, λ4={scale})", \
+        gr.Timer(active=True)
+
+
+def poll_training(ctx: AppContext, state: Any) -> tuple:
+    """Progress of this session's run; when it ends, stop the timer and refresh the checkpoint lists."""
+    job_id = state.get("job") if isinstance(state, dict) else None
+    skip = (gr.skip(),) * 7
+    if not job_id:
+        return ("", gr.Timer(active=False), *skip)
+    try:
+        st = ctx.jobs.status(job_id)
+    except AppError as e:
+        return (warn(str(e)), gr.Timer(active=False), *skip)
+    if st.state == "running":
+        bar = "█" * int(20 * st.fraction) + "░" * (20 - int(20 * st.fraction))
+        ret = "" if st.last_return is None else f" · last return {st.last_return:.1f}"
+        progress = f"`{bar}` {st.message}{ret}"  # shown in the train tab and in the banner
+        return (progress, gr.Timer(active=True), *skip[:5], progress, gr.skip())
+    message = st.message if st.state == "done" else warn(st.message)
+    return (message, gr.Timer(active=False), *refresh(ctx))

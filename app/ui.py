@@ -1,0 +1,191 @@
+"""The Gradio page: five tabs wired to :mod:`app.handlers`. Per-visitor values live in ``gr.State``.
+
+Components carry ``elem_id`` s (``rollout-run``, ``latents-plot`` ...) for the browser tests.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from typing import Any
+
+import gradio as gr
+
+from app import handlers as h
+from app.handlers import AppContext
+from app.jobs import METHODS, PRESET_STEPS
+from app.session import MAX_HORIZON, MAX_STEPS, OBSERVE, SPLITS, backgrounds
+from app.viewer3d import COLOR_MODES
+
+INTRO = """# TPC study app
+Study agents trained with **Temporal Predictive Coding** (Nguyen et al., ICML 2021) and its baselines:
+watch a policy act, compare imagination with reality, look at the latent space (2D here, 3D in the Viser
+view) and at what probe decoders can reconstruct from it, and see how the reward weight λ4 matters."""
+
+PROGRESS = gr.Progress()  # gradio fills in a per-request tracker for handlers declaring this default
+_HOST = re.compile(r"^[A-Za-z0-9.\-]+$")
+
+
+def hostname(request: gr.Request | None) -> str:
+    """The host name the visitor used for the page (for the Viser iframe), 127.0.0.1 if unusable."""
+    host = (request.headers.get("host", "") if request is not None else "") or "127.0.0.1"
+    name = host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+    return name if _HOST.match(name) else "127.0.0.1"
+
+
+def _common(prefix: str, split: bool = True) -> list[Any]:
+    """Background, split, seed and steps controls of one tab."""
+    out = [gr.Radio(list(backgrounds()), value="none", label="background", elem_id=f"{prefix}-background")]
+    if split:
+        out.append(gr.Radio(list(SPLITS), value="train", label="clip split", elem_id=f"{prefix}-split"))
+    out.append(gr.Number(0, label="seed", precision=0, minimum=0, elem_id=f"{prefix}-seed"))
+    out.append(gr.Number(0, label=f"steps (0 = whole episode, max {MAX_STEPS})", precision=0, minimum=0,
+                         maximum=MAX_STEPS, elem_id=f"{prefix}-steps"))
+    return out
+
+
+def build(ctx: AppContext) -> gr.Blocks:
+    """The page. Heavy work happens only when a visitor asks for it."""
+    opts = h.choices(ctx)
+    first = h.default_single(ctx.catalog.checkpoints())
+    trio = h.default_trio(ctx.catalog.checkpoints())
+    scales = h.reward_scales(ctx)
+    banner_text, banner_button = h.banner(ctx)
+    with gr.Blocks(title="TPC study app", analytics_enabled=False) as demo:
+        state = gr.State({})  # this visitor's token (Viser scenes) and training run id
+        gr.Markdown(INTRO)
+        with gr.Row():
+            banner = gr.Markdown(banner_text, elem_id="banner")
+            train_debug = gr.Button("Train a debug checkpoint (seconds)", variant="primary", scale=0,
+                                    size="sm", min_width=260, visible=banner_button["visible"], elem_id="train-debug")
+            refresh = gr.Button("↻ Refresh checkpoints", scale=0, size="sm", min_width=200, elem_id="refresh")
+        with gr.Tabs():
+            with gr.Tab("Live rollout", id="rollout", elem_id="tab-rollout"):
+                with gr.Row():
+                    r_ckpt = gr.Dropdown(opts, value=first, label="checkpoint", elem_id="rollout-checkpoint",
+                                         scale=3, allow_custom_value=True)
+                    r_fps = gr.Slider(1, h.MAX_FPS, value=30, step=1, label="frames/s", elem_id="rollout-fps")
+                with gr.Row():
+                    r_common = _common("rollout")
+                r_run = gr.Button("Run the policy", variant="primary", elem_id="rollout-run")
+                r_status = gr.Markdown(elem_id="rollout-status")
+                with gr.Row():
+                    r_frame = gr.Image(label="live", format="png", height=300, width=300, interactive=False,
+                                       elem_id="rollout-frame")
+                    r_video = gr.Video(label="whole episode (H.264)", format="mp4", height=300, autoplay=True,
+                                       loop=True, interactive=False, elem_id="rollout-video")
+            with gr.Tab("Imagined vs real", id="imagine", elem_id="tab-imagine"):
+                i_ckpt = gr.Dropdown(opts, value=first, label="checkpoint", elem_id="imagine-checkpoint",
+                                     allow_custom_value=True)
+                with gr.Row():
+                    i_common = _common("imagine")
+                with gr.Row():
+                    i_start = gr.Slider(0, MAX_STEPS - OBSERVE, value=0, step=1, elem_id="imagine-start",
+                                        label=f"start step (observes {OBSERVE} frames from here, then imagines)")
+                    i_horizon = gr.Slider(1, MAX_HORIZON, value=10, step=1, label="horizon",
+                                          elem_id="imagine-horizon")
+                i_run = gr.Button("Imagine", variant="primary", elem_id="imagine-run")
+                i_status = gr.Markdown(elem_id="imagine-status")
+                i_grid = gr.Image(label="real | imagined (through the probe) | error", format="png",
+                                  interactive=False, elem_id="imagine-grid")
+                i_plot = gr.Plot(elem_id="imagine-plot")
+            with gr.Tab("Latents", id="latents", elem_id="tab-latents"):
+                l_ckpts = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
+                                      label="checkpoints (up to 3, one task)", elem_id="latents-checkpoints")
+                with gr.Row():
+                    l_common = _common("latents")
+                    l_color = gr.Radio(list(COLOR_MODES), value="time", label="colour by",
+                                       elem_id="latents-color")
+                l_run = gr.Button("Show latents", variant="primary", elem_id="latents-run")
+                l_status = gr.Markdown(elem_id="latents-status")
+                l_plot = gr.Plot(elem_id="latents-plot")
+                l_viser = gr.HTML(h.viewer_html(ctx, "pending"), elem_id="latents-viser")
+            with gr.Tab("Probes", id="probes", elem_id="tab-probes"):
+                p_ckpts = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
+                                      label="checkpoints (up to 3, one task)", elem_id="probes-checkpoints")
+                with gr.Row():
+                    p_common = _common("probes", split=False)
+                p_run = gr.Button("Reconstruct", variant="primary", elem_id="probes-run")
+                p_status = gr.Markdown(elem_id="probes-status")
+                p_grid = gr.Image(label="ground truth and probe reconstructions", format="png",
+                                  interactive=False, elem_id="probes-grid")
+            with gr.Tab("Reward weight", id="reward", elem_id="tab-reward"):
+                w_scale = gr.Dropdown(scales, value=scales[0] if scales else None, label="reward weight λ4",
+                                      allow_custom_value=True, elem_id="reward-scale")
+                w_status = gr.Markdown(elem_id="reward-status")
+                w_plot = gr.Plot(elem_id="reward-plot")
+                gr.Markdown("### Train a short run\nA background `python -m tpc_core.train` run; its "
+                            "checkpoint joins the lists when it is done.")
+                with gr.Row():
+                    t_preset = gr.Radio(list(PRESET_STEPS), value="debug", label="preset", elem_id="train-preset")
+                    t_method = gr.Radio(list(METHODS), value="tpc", label="method", elem_id="train-method")
+                    t_bg = gr.Radio(list(backgrounds()), value="none", label="background",
+                                    elem_id="train-background")
+                with gr.Row():
+                    t_scale = gr.Number(1.0, label="λ4 (objective.scales.reward)", minimum=0,
+                                        elem_id="train-scale")
+                    t_steps = gr.Number(PRESET_STEPS["debug"][2], label="env steps", precision=0,
+                                        elem_id="train-steps")
+                    t_seed = gr.Number(0, label="seed", precision=0, minimum=0, elem_id="train-seed")
+                t_run = gr.Button("Start training", variant="primary", elem_id="train-start")
+                t_status = gr.Markdown(elem_id="train-status")
+                timer = gr.Timer(1.0, active=False)
+
+        lists = [r_ckpt, i_ckpt, l_ckpts, p_ckpts, w_scale, banner, train_debug]
+        # ------------------------------------------------------------------ events
+        def on_load(st: dict, request: gr.Request) -> tuple[dict, str]:
+            st = dict(st or {})
+            st.setdefault("token", uuid.uuid4().hex)
+            return st, h.viewer_html(ctx, st["token"], hostname(request))
+
+        demo.load(on_load, [state], [state, l_viser], api_visibility="private")
+        demo.load(lambda: h.refresh(ctx), None, lists, api_visibility="private")  # what is on disk now
+        refresh.click(lambda: h.refresh(ctx), None, lists, api_name="refresh")
+
+        def rollout(checkpoint, background, split, seed, steps, fps):
+            yield from h.rollout(ctx, checkpoint, background, split, seed, steps, fps)
+
+        r_run.click(rollout, [r_ckpt, *r_common, r_fps], [r_frame, r_status, r_video], api_name="rollout",
+                    concurrency_limit=4)
+
+        def imagine(checkpoint, background, split, seed, steps, start, horizon, progress=PROGRESS):
+            return h.imagine(ctx, checkpoint, background, split, seed, steps, start, horizon, progress)
+
+        i_run.click(imagine, [i_ckpt, *i_common, i_start, i_horizon],
+                    [i_grid, i_plot, i_status], api_name="imagine", concurrency_limit=4)
+        l_inputs = [state, l_ckpts, *l_common, l_color]
+
+        def latents(st, checkpoints, background, split, seed, steps, color, progress=PROGRESS):
+            return h.latents(ctx, (st or {}).get("token"), checkpoints, background, split, seed, steps, color,
+                             progress)
+
+        l_run.click(latents, l_inputs, [l_plot, l_status], api_name="latents", concurrency_limit=4)
+        for trigger in (l_common[0].change, l_color.change):  # switching the background or colour redraws
+            trigger(latents, l_inputs, [l_plot, l_status], api_visibility="private", concurrency_limit=4,
+                    trigger_mode="always_last")
+
+        def probes(checkpoints, background, seed, steps, progress=PROGRESS):
+            return h.probes(ctx, checkpoints, background, seed, steps, progress)
+
+        p_run.click(probes, [p_ckpts, *p_common], [p_grid, p_status], api_name="probes",
+                    concurrency_limit=4)
+        def reward_weight(scale):
+            return h.reward_weight(ctx, scale)
+
+        w_scale.change(reward_weight, [w_scale], [w_plot, w_status], api_name="reward_weight")
+        demo.load(lambda s: h.reward_weight(ctx, s) if s else (gr.skip(), ""), [w_scale], [w_plot, w_status],
+                  api_visibility="private")
+
+        def train(st, preset, method, background, reward_scale, steps, seed):
+            return h.start_training(ctx, st, preset, method, background, reward_scale, steps, seed)
+
+        t_run.click(train, [state, t_preset, t_method, t_bg, t_scale, t_steps, t_seed], [state, t_status, timer],
+                    api_name="train")
+        train_debug.click(lambda st: h.start_training(ctx, st, "debug", "tpc", "none", 1.0,
+                                                      PRESET_STEPS["debug"][2], 0),
+                          [state], [state, banner, timer], api_visibility="private")
+        timer.tick(lambda st: h.poll_training(ctx, st), [state], [t_status, timer, *lists],
+                   api_name="train_status")
+        t_preset.change(lambda p: PRESET_STEPS.get(p, PRESET_STEPS["debug"])[2], [t_preset], [t_steps],
+                        api_visibility="private")
+    return demo

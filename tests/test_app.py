@@ -1,0 +1,318 @@
+"""The study app without a browser: handlers as plain functions (good and bad input), the session's caches
+under concurrent visitors, the training control, the Viser token routing, the API through gradio_client
+against a live server, and the CLI as a subprocess. Debug checkpoints are trained on the fly."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from app import handlers as h
+from app.catalog import AppError, Catalog, check_int
+from app.handlers import AppContext
+from app.jobs import TrainJobs
+from app.session import Memo, Session
+
+METHODS = ("tpc", "spc", "dreamer")
+pytestmark = pytest.mark.filterwarnings("ignore::Warning:gradio.queueing")  # gradio's own pandas 3 notices
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ckpt_dir(tmp_path_factory) -> Path:
+    """Three debug checkpoints (tpc, spc, dreamer) trained in-process, a few seconds in all."""
+    from tpc_core.config import make_config
+    from tpc_core.train import train
+
+    root = tmp_path_factory.mktemp("app_ckpts")
+    folder = root / "checkpoints"
+    folder.mkdir()
+    for method in METHODS:
+        train(make_config("debug", method), root / method, progress=False, tensorboard=False)
+        (root / method / "checkpoint.safetensors").rename(folder / f"debug_{method}.safetensors")
+    return folder
+
+
+def make_ctx(folder: Path, runs: Path) -> AppContext:
+    catalog = Catalog(folder, runs)
+    return AppContext(catalog, Session(catalog), TrainJobs(runs, catalog), viewer=None)
+
+
+@pytest.fixture(scope="module")
+def ctx(ckpt_dir, tmp_path_factory) -> AppContext:
+    import torch
+
+    torch.set_num_threads(1)
+    return make_ctx(ckpt_dir, tmp_path_factory.mktemp("app_runs"))
+
+
+def path_of(ctx: AppContext, method: str) -> str:
+    return next(i.path for i in ctx.catalog.checkpoints() if i.method == method)
+
+
+def quiet(fn, *args):
+    """Call a handler outside a request (gr.Warning then only warns)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return fn(*args)
+
+
+# ---------------------------------------------------------------------------------------- catalog
+def test_catalog_lists_cards_and_skips_probe_files(ctx, ckpt_dir):
+    infos = ctx.catalog.checkpoints()
+    assert sorted(i.method for i in infos) == sorted(METHODS)
+    tpc = next(i for i in infos if i.method == "tpc")
+    assert "tpc · cartpole_balance · bg none · λ4=1" in tpc.label and tpc.reward_scale == 1.0
+    (ckpt_dir / "debug_tpc.probe-none.safetensors").write_bytes(b"not a checkpoint")
+    try:
+        assert len(ctx.catalog.scan()[0]) == 3 and ctx.catalog.scan()[1] == []
+    finally:
+        (ckpt_dir / "debug_tpc.probe-none.safetensors").unlink()
+    assert sorted(Path(p).stem for p in h.default_trio(infos)) == sorted(f"debug_{m}" for m in METHODS)
+
+
+def test_missing_folder_says_so_and_offers_training(tmp_path):
+    bad = make_ctx(tmp_path / "nowhere", tmp_path / "runs")
+    text, button = h.banner(bad)
+    assert "does not exist" in text and "Train a `debug` checkpoint" in text and button["visible"] is True
+    status = quiet(h.imagine, bad, "x.safetensors", "none", "train", 0, 0, 0, 3)[-1]
+    assert status.startswith("⚠️") and "does not exist" in status
+
+
+def test_corrupt_and_incompatible_checkpoints_give_clear_messages(ckpt_dir, tmp_path):
+    folder = tmp_path / "ckpts"
+    folder.mkdir()
+    (folder / "broken.safetensors").write_bytes(b"\x00" * 100)
+    src = ckpt_dir / "debug_tpc.safetensors"
+    with safe_open(str(src), framework="pt") as f:  # a card that parses, weights that do not fit the config
+        meta, tensors = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    cfg = json.loads(meta["config"])
+    cfg["model"]["depth"] = 8
+    save_file(tensors, str(folder / "mismatch.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    bad = make_ctx(folder, tmp_path / "runs")
+    text, _ = h.banner(bad)
+    assert "broken: not a readable checkpoint" in text and "Traceback" not in text
+    mismatch = str(folder / "mismatch.safetensors")
+    frames = list(quiet(lambda: list(h.rollout(bad, mismatch, "none", "train", 0, 0, 30))))
+    assert len(frames) == 1 and frames[0][1].startswith("⚠️ mismatch: weights do not match the stored config")
+    status = quiet(h.imagine, bad, str(folder / "broken.safetensors"), "none", "train", 0, 0, 0, 3)[-1]
+    assert "unknown checkpoint" in status
+
+
+# ---------------------------------------------------------------------------------------- rollout
+def test_rollout_streams_frames_then_a_browser_video(ctx):
+    outs = quiet(lambda: list(h.rollout(ctx, path_of(ctx, "tpc"), "video", "test", 3, 0, 60)))
+    assert len(outs) == 22  # reset frame + 20 steps, then the summary
+    for frame, status, vid in outs[:-1]:
+        assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8 and vid is None
+        assert status.startswith("step ") and "reward so far" in status
+    frame, status, vid = outs[-1]
+    assert status.startswith("return **") and "frames/s" in status
+    data = Path(vid).read_bytes()
+    assert data[4:8] == b"ftyp" and b"avc1" in data[:4096], "H.264 MP4 with the index up front (+faststart)"
+
+
+@pytest.mark.parametrize("args, message", [
+    (("tpc", "sky", "train", 0, 0, 30), "background must be one of"),
+    (("tpc", "none", "val", 0, 0, 30), "split must be one of"),
+    (("tpc", "none", "train", -1, 0, 30), "seed must be between"),
+    (("tpc", "none", "train", 0, 10_000, 30), "steps must be between 0 and 500"),
+    (("tpc", "none", "train", 0, 2.5, 30), "steps must be a whole number"),
+    (("tpc", "none", "train", 0, 0, 0), "fps must be between"),
+    (("/etc/passwd", "none", "train", 0, 0, 30), "unknown checkpoint"),
+])
+def test_rollout_rejects_bad_input(ctx, args, message):
+    path = path_of(ctx, args[0]) if args[0] in METHODS else args[0]
+    outs = quiet(lambda: list(h.rollout(ctx, path, *args[1:])))
+    assert len(outs) == 1 and outs[0][1].startswith("⚠️") and message in outs[0][1], outs[0][1]
+
+
+def test_visitors_do_not_disturb_each_other(ctx):
+    """Two rollouts at once (different backgrounds) equal the same rollouts run alone."""
+    path = path_of(ctx, "tpc")
+    results: dict[str, float] = {}
+
+    def visit(bg: str) -> None:
+        for item in ctx.session.stream_rollout(path, bg, "train", 11, 15):
+            results[bg] = getattr(item, "ret", None)
+
+    threads = [threading.Thread(target=visit, args=(bg,)) for bg in ("motion", "random")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    fresh = Session(ctx.catalog)
+    for bg in ("motion", "random"):
+        assert results[bg] == pytest.approx(fresh.episode(path, bg, "train", 11, 15).ret)
+
+
+def test_memo_computes_each_key_once():
+    memo, calls = Memo(2), []
+    threads = [threading.Thread(target=memo.get, args=("k", lambda: calls.append(1) or time.sleep(0.1)))
+               for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1
+    memo.get("a", lambda: 1), memo.get("b", lambda: 2)
+    assert memo.get("k", lambda: "again") == "again"  # evicted (LRU of 2)
+
+
+def test_check_int_refuses_bools_nan_and_fractions():
+    for bad in (True, float("nan"), 1.5, "3", None):
+        with pytest.raises(AppError):
+            check_int(bad, 0, 10, "x")
+    assert check_int(4.0, 0, 10, "x") == 4
+
+
+# ---------------------------------------------------------------------------------------- studies
+def test_imagination_rows_plot_and_range_checks(ctx):
+    path = path_of(ctx, "tpc")
+    picture, fig, status = quiet(h.imagine, ctx, path, "none", "train", 0, 0, 4, 6)
+    assert picture.ndim == 3 and picture.shape[0] == 3 * 2 * 64 + 2 * 2 * 2  # three rows of 2x frames + gaps
+    assert len(fig.data) == 4 and "observed steps 4-8, then imagined 6 steps" in status
+    for start, horizon, message in ((0, 0, "horizon must be between 1 and 16"), (0, 51, "horizon must be"),
+                                    (13, 5, "start step (observing 5 and imagining 5 of 21 frames) must be "
+                                            "between 0 and 11")):
+        out = quiet(h.imagine, ctx, path, "none", "train", 0, 0, start, horizon)
+        assert out[-1].startswith("⚠️") and message in out[-1], out[-1]
+
+
+def test_latents_three_methods_and_background_shift(ctx):
+    paths = [path_of(ctx, m) for m in METHODS]
+    fig, status = quiet(h.latents, ctx, "", paths, "video", "train", 0, 0, "time")
+    titles = [a.text for a in fig.layout.annotations]
+    assert [t.split(":")[0] for t in titles] == list(METHODS) and "| tpc |" in status
+    fig_none, status_none = quiet(h.latents, ctx, "", paths, "none", "train", 0, 0, "background")
+    assert "| tpc | 0.000 |" in status_none  # same frames: nothing moves
+    assert quiet(h.latents, ctx, "", paths + paths[:1], "none", "train", 0, 0, "time")[-1].startswith(
+        "⚠️ choose between 1 and 3")
+    assert "colour must be one of" in quiet(h.latents, ctx, "", paths, "none", "train", 0, 0, "pink")[-1]
+
+
+def test_probes_grid_and_region_errors(ctx):
+    paths = [path_of(ctx, m) for m in METHODS]
+    picture, status = quiet(h.probes, ctx, paths, "motion", 0, 0)
+    assert picture.shape[0] == 4 * 2 * 64 + 3 * 2 * 2  # truth + 3 methods
+    assert "foreground MSE" in status and all(f"| {m} |" in status for m in METHODS)
+
+
+def test_reward_weight_view(ctx):
+    assert h.reward_scales(ctx) == ["1"]
+    fig, status = quiet(h.reward_weight, ctx, "1")
+    assert "λ4 = 1" in status and "3 checkpoint(s)" in status and len(fig.data) == 3
+    assert "reward weight λ4 must be one of" in quiet(h.reward_weight, ctx, "7")[-1]
+
+
+def test_training_control_runs_and_adds_the_checkpoint(ctx):
+    for args, message in ((("huge", "tpc", "none", 1.0, 40, 0), "preset must be one of"),
+                          (("debug", "tpc", "none", -1.0, 40, 0), "reward weight λ4 must be a number"),
+                          (("debug", "tpc", "none", 1.0, 10**6, 0), "env steps for the debug preset")):
+        assert message in quiet(h.start_training, ctx, {}, *args)[1]
+    state, status, _ = quiet(h.start_training, ctx, {}, "debug", "tpc", "motion", 5.0, 40, 1)
+    assert status.startswith("started training run") and state["job"]
+    before = len(ctx.catalog.checkpoints())
+    deadline = time.time() + 120
+    while True:
+        out = quiet(h.poll_training, ctx, state)
+        if not out[0].startswith("`"):
+            break
+        assert time.time() < deadline, "training run did not finish"
+        time.sleep(0.5)
+    assert out[0].startswith("done:"), out[0]
+    assert len(ctx.catalog.checkpoints()) == before + 1 and "5" in h.reward_scales(ctx)
+    assert any("λ4=5" in label for label, _ in out[2]["choices"])
+
+
+# ---------------------------------------------------------------------------------------- viser routing
+def test_viser_token_comes_from_the_websocket_path():
+    """Each session's iframe connects to /t/<token>; the browser test checks the drawing end to end."""
+    from types import SimpleNamespace
+
+    from app.viewer3d import LatentViewer
+
+    viewer = LatentViewer("127.0.0.1", free_port())
+    try:
+        url = viewer.url("tok123", "localhost")
+        assert url == f"http://localhost:{viewer.port}/?websocket=ws://localhost:{viewer.port}/t/tok123"
+        live = viewer.server._websock_server._live_connections
+        for cid, path, token in ((90, "/t/tok123", "tok123"), (91, "/", ""), (92, "/t/a/b", ""),
+                                 (93, "/t/x?y=1", "x")):
+            live[cid] = SimpleNamespace(request=SimpleNamespace(path=path))
+            assert viewer._token_of(SimpleNamespace(client_id=cid)) == token
+        assert viewer._token_of(SimpleNamespace(client_id=12345)) == ""
+    finally:
+        viewer.stop()
+
+
+# ---------------------------------------------------------------------------------------- API + CLI
+@pytest.fixture(scope="module")
+def server(ckpt_dir, tmp_path_factory):
+    from app.__main__ import create, launch, shutdown
+
+    demo, app_ctx = create(ckpt_dir, tmp_path_factory.mktemp("api_runs"), viser_port=free_port())
+    port = free_port()
+    launch(demo, app_ctx, "127.0.0.1", port)
+    yield f"http://127.0.0.1:{port}/"
+    shutdown(demo, app_ctx)
+
+
+def test_api_through_gradio_client(server, ckpt_dir):
+    from gradio_client import Client
+
+    client = Client(server, verbose=False)
+    names = set(client.view_api(return_format="dict", print_info=False)["named_endpoints"])
+    assert {"/rollout", "/imagine", "/latents", "/probes", "/reward_weight", "/train"} <= names
+    tpc = str(ckpt_dir / "debug_tpc.safetensors")
+    jobs = [client.submit(tpc, bg, "train", 5, 12, 60, api_name="/rollout") for bg in ("none", "motion")]
+    finals = [job.result() for job in jobs]  # two visitors at once
+    for image, status, vid in finals:
+        assert Path(image).is_file() and Path(vid).suffix == ".mp4" and status.startswith("return")
+    status = client.predict(tpc, "none", "train", 0, 0, 3, 30, api_name="/imagine")[-1]
+    assert status.startswith("⚠️ horizon must be between 1 and 16")
+    with pytest.raises(Exception, match="greater than maximum value 50"):  # gradio's own slider check
+        client.predict(tpc, "none", "train", 0, 0, 3, 99, api_name="/imagine")
+    plot, status = client.predict([tpc], "random", "train", 0, 0, "reward", api_name="/latents")
+    assert plot["type"] == "plotly" and "| tpc |" in status
+    assert "unknown checkpoint" in client.predict(["/etc/passwd"], "none", 0, 0, api_name="/probes")[-1]
+
+
+def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path):
+    port = free_port()
+    cmd = [sys.executable, "-m", "app", "serve", "--checkpoints", str(tmp_path / "none"), "--runs",
+           str(tmp_path / "runs"), "--port", str(port)]
+    tick = time.time()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        while "TPC study app: http://127.0.0.1:" not in line:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "server exited early"
+        ready = time.time() - tick
+        assert ready < 30, f"took {ready:.1f} s to serve"
+        import urllib.request
+
+        html = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        assert "TPC study app" in html
+        busy = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        assert busy.returncode == 2 and f"--port {port} is in use" in busy.stderr
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)

@@ -111,6 +111,8 @@ class Agent(nn.Module):
         elif m.init != "torch":
             raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
+        if cfg.behavior.collect not in ("mode", "sample"):
+            raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
         self.to(resolve_device(t.device) if device is None else device)
         adam = dict(eps=t.adam_eps)
         self.optims = {
@@ -154,7 +156,9 @@ class Agent(nn.Module):
         """Imagine H steps with the actor from ``start`` (N, ...); returns states, actions, lambda-returns
         (H-1, N) and the value targets' network outputs. Gradients reach the actor through the dynamics."""
         b = self.cfg.behavior
-        states, actions = self.wm.rssm.imagine(start, lambda s: self.actor(s.feat()).rsample(), b.horizon)
+        # the actor sees detached features (as Dreamer's and the authors' code): gradients reach it through the
+        # dynamics from its actions to the later states, not back through its own inputs
+        states, actions = self.wm.rssm.imagine(start, lambda s: self.actor(s.feat().detach()).rsample(), b.horizon)
         feat = states.feat()
         reward = self.wm.reward_mean(feat)
         critic = self.target_value if b.target_every else self.value
@@ -217,13 +221,17 @@ class Agent(nn.Module):
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor] | None = None, explore: bool = False
             ) -> tuple[torch.Tensor, tuple[Latent, torch.Tensor], Latent]:
-        """Mode action (paper: "the predicted mode action"), plus N(0, expl_noise) noise when exploring.
+        """Mode action (paper: "the predicted mode action"), plus N(0, expl_noise) noise when exploring;
+        with ``behavior.collect = "sample"`` exploring draws from the actor instead (authors' and Dreamer's code).
 
         Returns the action in [-1, 1] (N, A), the recurrent state for the next call, and the latent.
         """
         state = self.initial_state(obs.shape[0]) if state is None else state
         latent = self.observe_step(obs, state, sample=explore)
-        action = self.actor.mode(latent.feat())
+        if explore and self.cfg.behavior.collect == "sample":
+            action = self.actor(latent.feat()).sample()
+        else:
+            action = self.actor.mode(latent.feat())
         if explore and self.cfg.behavior.expl_noise:
             action = (action + self.cfg.behavior.expl_noise * torch.randn_like(action)).clamp(-1, 1)
         return action, (latent, action), latent

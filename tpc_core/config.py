@@ -86,6 +86,7 @@ class BehaviorConfig:
     start_states: int = _f(0, "Posterior states imagination starts from (0: all B*T of the batch).")
     discount_weight: bool = _f(False, "Dreamer code: weight actor/value losses by the cumulative discount.")
     expl_noise: float = _f(0.3, "Std of the Gaussian action noise while collecting.")
+    collect: str = _f("mode", "Collecting action: mode (paper) | sample (authors' and Dreamer's code) + noise.")
 
 
 @dataclass(frozen=True)

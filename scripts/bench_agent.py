@@ -73,17 +73,18 @@ def main() -> None:
           f"cuda {torch.cuda.is_available()}")
     print(f"{'method':10s} {'precision':10s} {'wm s':>7s} {'full s':>7s} {'upd/s':>6s} {'speed-up':>8s}")
     for method in args.methods:
-        base = None
+        base, best = None, float("inf")
         for precision in args.precisions:
             wm, full = time_update(args.preset, method, precision, args.repeats, args.device)
             base = base or full
+            best = min(best, full)
             print(f"{method:10s} {precision:10s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} {base / full:7.2f}x",
                   flush=True)
         cfg = make_config(args.preset, method)
         per_episode = cfg.train.updates_per_episode
-        hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * full / 3600
+        hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
-              f"~{hours:.2f} h of updates at the last row's speed")
+              f"~{hours:.2f} h of updates at the fastest row's speed")
     for method in args.methods:
         print(f"acting ({method}): {time_acting(args.preset, method, 200):.0f} agent steps/s (policy only)")
 

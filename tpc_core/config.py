@@ -164,11 +164,11 @@ def _cpu() -> Config:
 
     Measured on the 2-core machines (``python scripts/bench_agent.py``, REFERENCE.md section 4):
     - bf16 autocast + channels_last on the conv nets only (the RSSM's small per-step ops get slower in bf16):
-      the conv-heavy world-model part runs ~1.5-2x faster than fp32.
+      a full TPC update takes 0.38 s against 0.57 s in fp32 (1.5x; the world-model part 1.8x).
     - conv depth 16 and 200-unit heads: depth 32 costs ~1.5x per update, 400-unit heads ~2x.
-    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T: ~0.44 s per full
-      update on 2 threads. 100 updates per episode (the paper's ratio) would need ~75 min for 100k env
-      steps; 70 per episode fits the hour (~50 min of updates + ~5 min of acting and evaluation).
+    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
+    - 70 updates per episode: ~44 min of updates for 100k env steps plus ~5 min of acting and evaluation.
+      The paper's 100 per episode would need ~63 min of updates alone.
     """
     return Config(
         preset="cpu",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import torch
 
@@ -55,3 +57,23 @@ def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generato
     if states is not None:
         episode["physics"] = np.stack(states)
     return episode, float(np.sum(rewards))
+
+
+def run_episodes(env, agent: Agent | None, episodes: int, explore: bool = False,
+                 rng: np.random.Generator | None = None, physics: bool = False, progress: str | None = None
+                 ) -> Iterator[tuple[dict[str, np.ndarray], float]]:
+    """:func:`run_episode` ``episodes`` times (a tqdm bar titled ``progress`` when given); closes ``env``."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=progress, unit="episode")
+    try:
+        for _ in range(episodes):
+            yield run_episode(env, agent, explore, rng, physics)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        env.close()
+        if bar is not None:
+            bar.close()

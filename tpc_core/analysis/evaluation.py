@@ -9,7 +9,7 @@ import numpy as np
 
 from ..agent import Agent
 from ..config import EnvConfig
-from ..rollout import env_from_config, run_episode
+from ..rollout import env_from_config, run_episodes
 
 #: Backgrounds drawn from clip sets: only these differ between the train and test splits.
 CLIP_BACKGROUNDS = ("video", "random")
@@ -44,21 +44,8 @@ def evaluate_returns(agent: Agent, env_cfg: EnvConfig, episodes: int, background
     if split not in SPLITS:
         raise ValueError(f"split must be train or test, got {split!r}")
     env = env_from_config(env_cfg, background, split, seed)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=episodes, desc=f"evaluating ({env.background}, {split})", unit="episode")
-    returns = []
-    try:
-        for _ in range(episodes):
-            returns.append(run_episode(env, agent, explore=False)[1])
-            if bar is not None:
-                bar.update(1)
-    finally:
-        env.close()
-        if bar is not None:
-            bar.close()
+    desc = f"evaluating ({env.background}, {split})" if progress else None
+    returns = [ret for _, ret in run_episodes(env, agent, episodes, progress=desc)]
     return EvalResult.of(env.background, split, returns)
 
 

@@ -16,7 +16,7 @@ import torch
 from ..agent import Agent
 from ..config import EnvConfig
 from ..nets import preprocess
-from ..rollout import env_from_config, run_episode
+from ..rollout import env_from_config, run_episodes
 from ..rssm import Latent
 
 POLICIES = ("agent", "random")
@@ -101,24 +101,12 @@ def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, 
     rng = np.random.default_rng(seed)
     env = env_from_config(env_cfg, background, split, seed)
     data: dict[str, list] = {k: [] for k in ("frames", "masks", "actions", "rewards", "physics")}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=episodes, desc=f"rollouts ({env.background}, {split})", unit="episode")
     actor = agent if policy == "agent" else None
     keys = {"frames": "obs", "masks": "mask", "actions": "action", "rewards": "reward", "physics": "physics"}
-    try:
-        for _ in range(episodes):
-            episode, _ = run_episode(env, actor, explore=False, rng=rng, physics=True)
-            for key, name in keys.items():
-                data[key].append(episode[name])
-            if bar is not None:
-                bar.update(1)
-    finally:
-        env.close()
-        if bar is not None:
-            bar.close()
+    desc = f"rollouts ({env.background}, {split})" if progress else None
+    for episode, _ in run_episodes(env, actor, episodes, rng=rng, physics=True, progress=desc):
+        for key, name in keys.items():
+            data[key].append(episode[name])
     arrays = {k: np.stack(v) for k, v in data.items()}
     latents = filter_frames(agent, arrays["frames"], arrays["actions"]) if agent is not None else None
     return Rollout(**arrays, returns=arrays["rewards"].sum(1).astype(np.float64), task=env_cfg.task,

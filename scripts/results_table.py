@@ -1,0 +1,65 @@
+"""Regenerate README's results table from the training cards of the checkpoints in checkpoints/.
+
+    python scripts/results_table.py            # rewrite the table between the markers in README.md
+    python scripts/results_table.py --print    # print it only
+
+Every number comes from a card (written by the training run itself); nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tpc_core.checkpoint import CheckpointError, read_card
+
+ROOT = Path(__file__).resolve().parent.parent
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def row(path: Path) -> str:
+    card = read_card(path)
+    evals = card.get("eval", [])
+    last = evals[-1] if evals else None
+    best = max(evals, key=lambda e: e["return_mean"]) if evals else None
+    scales = card.get("config", {}).get("objective", {}).get("scales", {})
+    last_text = f"{last['return_mean']:.1f} ± {last['return_std']:.1f} (n={len(last['returns'])})" if last else "-"
+    best_text = f"{best['return_mean']:.1f} @ {best['env_steps'] // 1000}k" if best else "-"
+    return (f"| `{path.name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
+            f"{scales.get('reward', '-')} | {card.get('seed')} | {card.get('preset')} | {card.get('env_steps')} | "
+            f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} |")
+
+
+def table(folder: Path) -> str:
+    head = ("| checkpoint | method | task | background | lambda4 | seed | preset | env steps | wall time | "
+            "eval clips | final eval return | best eval |\n|" + "---|" * 12)
+    rows = []
+    for path in sorted(folder.glob("*.safetensors")):
+        try:
+            rows.append(row(path))
+        except CheckpointError as e:
+            rows.append(f"| `{path.name}` | unreadable: {e} |" + " |" * 10)
+    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 11)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
+    p.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    p.add_argument("--print", action="store_true", help="Print the table instead of rewriting README.")
+    args = p.parse_args()
+    text = table(args.checkpoints)
+    if args.print:
+        print(text)
+        return
+    readme = args.readme.read_text()
+    if BEGIN not in readme or END not in readme:
+        raise SystemExit(f"{args.readme} lacks the markers {BEGIN} ... {END}")
+    head, rest = readme.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    args.readme.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
+    print(f"wrote {len(text.splitlines()) - 2} rows to {args.readme}")
+
+
+if __name__ == "__main__":
+    main()

@@ -193,6 +193,11 @@ def _debug() -> Config:
 
 PRESETS = {"paper": _paper, "cpu": _cpu, "debug": _debug}
 
+#: Dreamer's batch: 50 x 50 as published (TPC 250 x 50). On 2 CPU cores its decoder makes an update ~2.6x a TPC
+#: update at batch 32 (1.00 s vs 0.38 s); at 16 x 32 it is 0.51 s, so 100k env steps fit in ~62 min
+#: (``scripts/bench_agent.py``). The paper too gives Dreamer the smaller batch.
+_DREAMER_BATCH = {"paper": 50, "cpu": 16}
+
 
 def replace(obj: Any, **changes: Any) -> Any:
     """``dataclasses.replace`` that accepts nested dicts for nested dataclass fields."""
@@ -214,8 +219,8 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
         raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     cfg = PRESETS[preset]()
     cfg = replace(cfg, method=method, objective=dict(METHODS[method]), **_METHOD_EXTRAS.get(method, {}))
-    if method == "dreamer" and preset == "paper":
-        cfg = replace(cfg, train={"batch": 50})  # Dreamer's published batch is 50 x 50
+    if method == "dreamer" and preset in _DREAMER_BATCH:
+        cfg = replace(cfg, train={"batch": _DREAMER_BATCH[preset]})
     return replace(cfg, **changes) if changes else cfg
 
 

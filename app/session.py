@@ -109,14 +109,15 @@ class _Stopped(Exception):
 
 
 def _env_for(info: CheckpointInfo, agent: Any, background: str, split: str, seed: int, steps: int) -> Any:
-    from tpc_core.envs import make_env
+    import dataclasses
+
+    from tpc_core.rollout import env_from_config
 
     e = agent.cfg.env
     video_dir = e.video_dir if e.video_dir and Path(e.video_dir).is_dir() else None
+    e = dataclasses.replace(e, task=info.task, video_dir=video_dir, episode_steps=steps * e.action_repeat)
     try:
-        return make_env(info.task, background, image_size=e.image_size, action_repeat=e.action_repeat,
-                        seed=seed, split=split, video_dir=video_dir, mask_mode=e.mask_mode,
-                        episode_steps=steps * e.action_repeat)
+        return env_from_config(e, background, split, seed)
     except (ValueError, RuntimeError, OSError) as err:
         raise AppError(f"cannot build the {info.task} environment with background {background!r}: {err}") from err
 
@@ -124,31 +125,16 @@ def _env_for(info: CheckpointInfo, agent: Any, background: str, split: str, seed
 def record_episode(agent: Any, env: Any, on_frame: Callable[[RolloutFrame], None] | None = None,
                    stop: threading.Event | None = None) -> dict[str, np.ndarray]:
     """Run the agent's mode policy for one episode of ``env``, recording physics states too."""
-    import torch
+    from tpc_core.rollout import run_episode
 
-    from tpc_core.rollout import to_env_action
-
-    step = env.reset()
-    obs, masks, actions, rewards, physics = [step.obs], [step.mask], [np.zeros(env.action_dim, np.float32)], \
-        [0.0], [env.physics_state()]
-    if on_frame:
-        on_frame(RolloutFrame(0, step.obs, 0.0))
-    state = None
-    while not step.last:
+    def on_step(t: int, obs: np.ndarray, ret: float) -> None:
         if stop is not None and stop.is_set():
             raise _Stopped
-        action_t, state, _ = agent.act(torch.as_tensor(step.obs[None]), state, explore=False)
-        action = action_t[0].numpy().astype(np.float32)
-        step = env.step(to_env_action(action, env.action_low, env.action_high))
-        obs.append(step.obs)
-        masks.append(step.mask)
-        actions.append(action)
-        rewards.append(step.reward)
-        physics.append(env.physics_state())
         if on_frame:
-            on_frame(RolloutFrame(len(obs) - 1, step.obs, float(np.sum(rewards))))
-    return {"obs": np.stack(obs), "mask": np.stack(masks), "action": np.stack(actions),
-            "reward": np.asarray(rewards, np.float32), "physics": np.stack(physics)}
+            on_frame(RolloutFrame(t, obs, ret))
+
+    episode, _ = run_episode(env, agent, explore=False, physics=True, on_step=on_step)
+    return episode
 
 
 class Session:

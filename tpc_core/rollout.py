@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -26,17 +26,22 @@ def to_env_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.n
 
 
 def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generator | None = None,
-                physics: bool = False) -> tuple[dict[str, np.ndarray], float]:
+                physics: bool = False, on_step: Callable[[int, np.ndarray, float], None] | None = None
+                ) -> tuple[dict[str, np.ndarray], float]:
     """One whole episode. ``agent=None`` acts uniformly at random (prefill) with ``rng``.
 
     Returns the replay episode (``obs``, ``action``, ``reward``, ``mask``; see :mod:`tpc_core.replay`, plus
     ``physics``, the full physics state of every step, when asked) and the undiscounted return.
+    ``on_step(t, obs, return_so_far)`` is called after the reset and after every step (e.g. to stream
+    frames; raising from it stops the episode).
     """
     rng = rng if rng is not None else np.random.default_rng()
     step = env.reset()
     zero = np.zeros(env.action_dim, np.float32)
     obs, masks, actions, rewards = [step.obs], [step.mask], [zero], [0.0]
     states = [env.physics_state()] if physics else None
+    if on_step is not None:
+        on_step(0, step.obs, 0.0)
     state = None
     while not step.last:
         if agent is None:
@@ -52,6 +57,8 @@ def run_episode(env, agent: Agent | None, explore: bool, rng: np.random.Generato
         rewards.append(step.reward)
         if states is not None:
             states.append(env.physics_state())
+        if on_step is not None:
+            on_step(len(obs) - 1, step.obs, float(np.sum(rewards)))
     episode = {"obs": np.stack(obs), "action": np.stack(actions), "reward": np.asarray(rewards, np.float32),
                "mask": np.stack(masks)}
     if states is not None:

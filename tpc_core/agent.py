@@ -102,17 +102,17 @@ class Agent(nn.Module):
         super().__init__()
         self.cfg, self.action_dim = cfg, action_dim
         m, t = cfg.model, cfg.train
+        if m.init not in ("glorot", "torch"):
+            raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
+        if cfg.behavior.collect not in ("mode", "sample"):
+            raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
         self.wm = WorldModel(cfg, action_dim)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)
         self.value = mlp(feat, m.units, m.value_layers, 1)
         if m.init == "glorot":
             glorot_init(self)
-        elif m.init != "torch":
-            raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
-        if cfg.behavior.collect not in ("mode", "sample"):
-            raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
         self.to(resolve_device(t.device) if device is None else device)
         adam = dict(eps=t.adam_eps)
         self.optims = {

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tpc_core import media
 from tpc_core.envs import BACKGROUNDS, TASKS, make_env
 
 
@@ -36,18 +37,13 @@ def run_background(task: str, background: str, steps: int, seed: int) -> tuple[l
     return frames, total, fps
 
 
-def upscale(image: np.ndarray, zoom: int) -> np.ndarray:
-    """Nearest-neighbour upscale (keeps the 64x64 pixels visible)."""
-    return image.repeat(zoom, axis=0).repeat(zoom, axis=1)
-
-
 def write_grid(path: Path, videos: dict[str, list[np.ndarray]], rows: int = 6, zoom: int = 2) -> None:
     """PNG: one column per background, ``rows`` evenly spaced time steps, labelled."""
     n = min(len(v) for v in videos.values())
     times = np.linspace(0, n - 1, rows).astype(int)
     columns = [np.concatenate([np.pad(v[t], ((1, 1), (1, 1), (0, 0)), constant_values=255) for t in times])
                for v in videos.values()]
-    grid = upscale(np.concatenate(columns, axis=1), zoom)
+    grid = media.upscale(np.concatenate(columns, axis=1), zoom)
     header = np.full((22, grid.shape[1], 3), 255, np.uint8)
     width = grid.shape[1] // len(videos)
     for i, name in enumerate(videos):
@@ -56,18 +52,9 @@ def write_grid(path: Path, videos: dict[str, list[np.ndarray]], rows: int = 6, z
 
 
 def write_mp4(path: Path, videos: dict[str, list[np.ndarray]], fps: int = 15, zoom: int = 4) -> None:
-    """H.264 mp4 (libx264, yuv420p) of the backgrounds side by side."""
-    import imageio_ffmpeg
-
+    """H.264 mp4 of the backgrounds side by side."""
     n = min(len(v) for v in videos.values())
-    frames = [upscale(np.concatenate([v[t] for v in videos.values()], axis=1), zoom) for t in range(n)]
-    height, width = frames[0].shape[:2]
-    writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, codec="libx264",
-                                         pix_fmt_out="yuv420p", macro_block_size=1)
-    writer.send(None)
-    for frame in frames:
-        writer.send(np.ascontiguousarray(frame))
-    writer.close()
+    media.write_mp4([np.concatenate([v[t] for v in videos.values()], axis=1) for t in range(n)], path, fps, zoom)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -185,6 +185,7 @@ class Agent(nn.Module):
                 weights = behavior.discount_weights(returns.shape[0], b.gamma, returns) if b.discount_weight else None
                 a_loss = behavior.actor_loss(returns, weights)
             metrics["grad_norm/actor"], ok = self._optimize("actor", a_loss, list(self.actor.parameters()))
+            metrics.update(self.actor.stats(states.feat().detach()[:-1]))
             skipped |= not ok
             value = self.value(states.feat().detach()[:-1]).squeeze(-1)
             v_loss = behavior.value_loss(value, returns, weights)
@@ -196,8 +197,10 @@ class Agent(nn.Module):
             if b.target_every and (self.updates + 1) % b.target_every == 0:
                 self.target_value.load_state_dict(self.value.state_dict())
         s = out.states.map(torch.Tensor.detach)
+        r, r_hat = out.reward.detach(), out.reward_mean.detach()
         metrics.update({"latent/code_std": float(s.code.std((0, 1)).mean()),
-                        "latent/prior_std": float(s.prior_std.mean())})
+                        "latent/prior_std": float(s.prior_std.mean()),
+                        "reward/r2": float(1 - (r - r_hat).pow(2).mean() / r.var().clamp_min(1e-8))})
         if skipped:
             self.skipped_updates += 1
             warnings.warn(f"non-finite loss or gradient at update {self.updates}: step skipped "

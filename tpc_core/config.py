@@ -169,12 +169,17 @@ def _cpu() -> Config:
     - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
     - 70 updates per episode: ~44 min of updates for 100k env steps plus ~5 min of acting and evaluation.
       The paper's 100 per episode would need ~63 min of updates alone.
+    - 1,000 world-model-only updates after prefill (the authors' code does 2,000; the paper does none): without
+      them the actor optimises against an untrained model and saturates within the first 70 updates
+      (std 5 -> 0.12, |mean| 4.5 of 5, gradient norm 1.97 -> 0.026) and stays stuck for ~30k env steps;
+      with them its gradient norm stays ~1.5 and std ~2 (``runs/diag_*``, seed 0). Cost ~4.5 min.
     """
     return Config(
         preset="cpu",
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256),
-        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="bf16-conv", threads=2),
+        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, pretrain_updates=1000,
+                          precision="bf16-conv", threads=2),
     )
 
 

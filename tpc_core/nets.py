@@ -111,6 +111,15 @@ class Actor(nn.Module):
         base = Independent(Normal(mean, std), 1)
         return TransformedDistribution(base, [TanhTransform(cache_size=1)])
 
+    @torch.no_grad()
+    def stats(self, feat: torch.Tensor) -> dict[str, float]:
+        """Saturation diagnostics: mean |pre-squash mean| (5 = saturated), mean std, mean |mode action|."""
+        mean, std = self.net(feat).float().chunk(2, -1)
+        mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
+        std = nn.functional.softplus(std + self.raw_init_std) + 1e-4
+        return {"actor/mean_abs": float(mean.abs().mean()), "actor/std": float(std.mean()),
+                "actor/mode_abs": float(torch.tanh(mean).abs().mean())}
+
     def mode(self, feat: torch.Tensor) -> torch.Tensor:
         """Deterministic action tanh(mean) (Dreamer's code instead keeps the likeliest of 100 samples)."""
         mean, _ = self.net(feat).float().chunk(2, -1)

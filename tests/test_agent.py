@@ -140,3 +140,37 @@ def test_act_returns_bounded_actions_and_recurrent_state():
     action2, _, _ = agent.act(obs, state, explore=False)
     action3, _, _ = agent.act(obs, state, explore=False)
     torch.testing.assert_close(action2, action3)  # the mode policy is deterministic
+
+
+def test_actor_entropy_bonus_is_added_to_every_return_and_pulls_a_saturated_actor_back():
+    returns, entropy = torch.randn(5, 7), torch.randn(5, 7)
+    assert torch.allclose(behavior.actor_loss(returns, None, entropy, 0.1), -(returns + 0.1 * entropy).sum(0).mean())
+    assert torch.equal(behavior.actor_loss(returns, None, entropy, 0.0), behavior.actor_loss(returns))
+    from tpc_core.nets import Actor
+
+    torch.manual_seed(0)
+    actor = Actor(6, 1, 16, 2, init_std=0.2)
+    with torch.no_grad():  # saturate: pre-squash mean near 4.5 of 5, as in a stuck run
+        actor.net[-1].bias[0] = 7.4
+    feat = torch.randn(256, 6)
+    before = actor.stats(feat)
+    opt = torch.optim.Adam(actor.parameters(), lr=1e-2)
+    for _ in range(50):
+        dist = actor(feat)
+        loss = behavior.actor_loss(torch.zeros(1, 256), None, -dist.log_prob(dist.rsample())[None], 1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = actor.stats(feat)
+    assert before["actor/mean_abs"] > 4.4 and before["actor/mode_abs"] > 0.999
+    assert after["actor/mean_abs"] < 1.0 and after["actor/mode_abs"] < 0.9
+
+
+def test_train_step_with_entropy_bonus_logs_it():
+    torch.manual_seed(0)
+    cfg = make_config("debug", "tpc", behavior={"actor_entropy": 0.01})
+    agent = Agent(cfg, 1, device="cpu")
+    metrics = agent.train_step(_batch(cfg))
+    assert {"actor/entropy", "actor/std", "actor/mean_abs", "reward/r2"} <= set(metrics)
+    assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
+    assert "actor/entropy" not in Agent(make_config("debug", "tpc"), 1, device="cpu").train_step(_batch(cfg))

@@ -122,6 +122,7 @@ class Agent(nn.Module):
         }
         self.updates = 0
         self.skipped_updates = 0
+        self.last_entropy: torch.Tensor | None = None
 
     @property
     def device(self) -> torch.device:
@@ -154,11 +155,22 @@ class Agent(nn.Module):
 
     def imagine_returns(self, start: Latent) -> tuple[Latent, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Imagine H steps with the actor from ``start`` (N, ...); returns states, actions, lambda-returns
-        (H-1, N) and the value targets' network outputs. Gradients reach the actor through the dynamics."""
+        (H-1, N) and the imagined rewards. Gradients reach the actor through the dynamics.
+        ``self.last_entropy`` keeps ``-log pi(a_t)`` of the imagined actions (H, N) for the entropy bonus."""
         b = self.cfg.behavior
-        # the actor sees detached features (as Dreamer's and the authors' code): gradients reach it through the
-        # dynamics from its actions to the later states, not back through its own inputs
-        states, actions = self.wm.rssm.imagine(start, lambda s: self.actor(s.feat().detach()).rsample(), b.horizon)
+        neg_log_probs = []
+
+        def policy(state: Latent) -> torch.Tensor:
+            # the actor sees detached features (as Dreamer's and the authors' code): gradients reach it through
+            # the dynamics from its actions to the later states, not back through its own inputs
+            dist = self.actor(state.feat().detach())
+            action = dist.rsample()
+            if b.actor_entropy:
+                neg_log_probs.append(-dist.log_prob(action))
+            return action
+
+        states, actions = self.wm.rssm.imagine(start, policy, b.horizon)
+        self.last_entropy = torch.stack(neg_log_probs) if neg_log_probs else None
         feat = states.feat()
         reward = self.wm.reward_mean(feat)
         critic = self.target_value if b.target_every else self.value
@@ -183,9 +195,13 @@ class Agent(nn.Module):
             with frozen(self.wm, self.value):
                 states, _, returns, reward = self.imagine_returns(start)
                 weights = behavior.discount_weights(returns.shape[0], b.gamma, returns) if b.discount_weight else None
-                a_loss = behavior.actor_loss(returns, weights)
+                # actions 0..H-2 lead to the states whose returns are optimised
+                entropy = self.last_entropy[:-1] if self.last_entropy is not None else None
+                a_loss = behavior.actor_loss(returns, weights, entropy, b.actor_entropy)
             metrics["grad_norm/actor"], ok = self._optimize("actor", a_loss, list(self.actor.parameters()))
             metrics.update(self.actor.stats(states.feat().detach()[:-1]))
+            if entropy is not None:
+                metrics["actor/entropy"] = float(entropy.detach().mean())
             skipped |= not ok
             value = self.value(states.feat().detach()[:-1]).squeeze(-1)
             v_loss = behavior.value_loss(value, returns, weights)

@@ -24,10 +24,15 @@ def discount_weights(horizon: int, gamma: float, like: torch.Tensor) -> torch.Te
     return (gamma ** torch.arange(horizon, device=like.device, dtype=like.dtype))[:, None]
 
 
-def actor_loss(returns: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Paper eq. 9 (left): maximise the sum of V_lambda over the imagined states (mean over starts)."""
+def actor_loss(returns: torch.Tensor, weights: torch.Tensor | None = None,
+               entropy: torch.Tensor | None = None, eta: float = 0.0) -> torch.Tensor:
+    """Paper eq. 9 (left): maximise the sum of V_lambda over the imagined states (mean over starts).
+
+    With ``eta > 0`` (not in the paper; DreamerV2's bonus) ``eta * entropy`` is added to every step's return.
+    """
     w = 1.0 if weights is None else weights
-    return -(w * returns).sum(0).mean()
+    objective = returns if entropy is None or not eta else returns + eta * entropy
+    return -(w * objective).sum(0).mean()
 
 
 def value_loss(value: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:

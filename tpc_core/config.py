@@ -87,6 +87,8 @@ class BehaviorConfig:
     discount_weight: bool = _f(False, "Dreamer code: weight actor/value losses by the cumulative discount.")
     expl_noise: float = _f(0.3, "Std of the Gaussian action noise while collecting.")
     collect: str = _f("mode", "Collecting action: mode (paper) | sample (authors' and Dreamer's code) + noise.")
+    actor_entropy: float = _f(0.0, "Not in the paper (DreamerV2's actor entropy bonus): eta in "
+                                   "-(V_lambda + eta * H[pi]), H estimated by -log pi(a) of the imagined action.")
 
 
 @dataclass(frozen=True)
@@ -169,17 +171,18 @@ def _cpu() -> Config:
     - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
     - 70 updates per episode: ~44 min of updates for 100k env steps plus ~5 min of acting and evaluation.
       The paper's 100 per episode would need ~63 min of updates alone.
-    - 1,000 world-model-only updates after prefill (the authors' code does 2,000; the paper does none): without
-      them the actor optimises against an untrained model and saturates within the first 70 updates
-      (std 5 -> 0.12, |mean| 4.5 of 5, gradient norm 1.97 -> 0.026) and stays stuck for ~30k env steps;
-      with them its gradient norm stays ~1.5 and std ~2 (``runs/diag_*``, seed 0). Cost ~4.5 min.
+    - actor entropy bonus 0.01 (not in the paper; DreamerV2's): without it the actor optimises an untrained
+      model and saturates within 70-140 updates (std 5 -> 0.1-0.2, |mean| 4.5 of 5, gradient norm 2 -> 0.03),
+      collects constant-push episodes (return ~73) and stays stuck for ~30k env steps. Measured on seed 0 at
+      7k-8k env steps: bonus 0.001 still saturates (|mean| 4.2, std 0.38); 0.01 keeps |mean| ~1.9, std 0.7-1.3,
+      gradient norm 3-4 and returns 198/138. The authors' 1,000-2,000 model-only warm-up updates
+      (``train.pretrain_updates``) avoided it on 1 of 3 tries only.
     """
     return Config(
         preset="cpu",
         model=ModelConfig(depth=16, units=200),
-        behavior=BehaviorConfig(start_states=256),
-        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, pretrain_updates=1000,
-                          precision="bf16-conv", threads=2),
+        behavior=BehaviorConfig(start_states=256, actor_entropy=0.01),
+        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="bf16-conv", threads=2),
     )
 
 

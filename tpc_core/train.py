@@ -109,6 +109,9 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         card = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name,
                 "task": cfg.env.task, "background": cfg.env.background, "seed": t.seed,
                 "eval_split": eval_split(cfg), "eval": [], "config": to_dict(cfg)}
+        provenance = replay.directory / "provenance.json"  # episodes given in advance (world-model-only runs)
+        if provenance.exists():
+            card["replay_provenance"] = json.loads(provenance.read_text())
     counters["episodes"] = len(replay)
     counters["env_steps"] = len(replay) * cfg.env.episode_steps
     card["command"] = command or card.get("command", "")

@@ -2,6 +2,8 @@
 
     python scripts/learning_curves.py runs/shipped/tpc_cartpole_none_s0 runs/seeds/tpc_cartpole_none_s1 \
         --target 250 --out assets/curves/tpc_cartpole_none.png
+    python scripts/learning_curves.py checkpoints/tpc_cartpole_none_s0.safetensors checkpoints/seeds/*.safetensors \
+        --target 250 --out assets/curves/tpc_cartpole_none_cpu.png --readme README.md --name tpc_cartpole_none
 
 Each argument is a run folder (its ``checkpoint.safetensors``) or a checkpoint file. Every number printed
 comes from the cards the training runs wrote; nothing is typed in by hand.
@@ -19,12 +21,14 @@ def card_of(path: Path) -> dict:
     return read_card(path / "checkpoint.safetensors" if path.is_dir() else path)
 
 
-def curves(paths: list[Path]) -> dict[str, dict]:
-    """``{label: card}`` with label ``<method> s<seed>`` (suffixed by the file name when labels repeat)."""
+def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict]:
+    """``{label: card}``; default label ``<method> s<seed>`` (suffixed by the file name when labels repeat)."""
+    if labels is not None and len(labels) != len(paths):
+        raise SystemExit(f"--labels has {len(labels)} names for {len(paths)} runs")
     out: dict[str, dict] = {}
-    for p in paths:
+    for i, p in enumerate(paths):
         card = card_of(p)
-        label = f"{card.get('method')} s{card.get('seed')}"
+        label = labels[i] if labels else f"{card.get('method')} s{card.get('seed')}"
         if label in out:
             label = f"{label} ({p.stem if p.is_file() else p.name})"
         out[label] = card
@@ -82,18 +86,32 @@ def figure(cards: dict[str, dict], out: Path, target: float | None) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="Run folders or checkpoint files.")
+    p.add_argument("--labels", nargs="+", default=None, help="One name per run (default: method and seed).")
     p.add_argument("--target", type=float, default=None, help="Return to count the runs reaching it.")
     p.add_argument("--out", type=Path, default=None, help="Write the curves to this PNG.")
+    p.add_argument("--readme", type=Path, default=None,
+                   help="Also rewrite the block between <!-- curves:NAME:begin/end --> markers of this file.")
+    p.add_argument("--name", default="main", help="NAME of the README block (see --readme).")
     args = p.parse_args()
     missing = [str(r) for r in args.runs if not r.exists()]
     if missing:
         raise SystemExit(f"not found: {', '.join(missing)}")
-    cards = curves(args.runs)
-    print(table(cards))
-    print(summary(cards, args.target))
+    cards = curves(args.runs, args.labels)
+    text = table(cards) + "\n\n" + summary(cards, args.target).replace("\n", "; ") + "."
+    print(text)
     if args.out:
         figure(cards, args.out, args.target)
         print(f"wrote {args.out}")
+    if args.readme:
+        begin, end = f"<!-- curves:{args.name}:begin -->", f"<!-- curves:{args.name}:end -->"
+        readme = args.readme.read_text()
+        if begin not in readme or end not in readme:
+            raise SystemExit(f"{args.readme} lacks the markers {begin} ... {end}")
+        head, rest = readme.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        image = f"\n\n![curves]({args.out.relative_to(args.readme.parent)})" if args.out else ""
+        args.readme.write_text(f"{head}{begin}\n{text}{image}\n{end}{tail}")
+        print(f"rewrote the {args.name} block of {args.readme}")
 
 
 if __name__ == "__main__":

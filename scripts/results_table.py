@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
-def row(path: Path) -> str:
+def row(path: Path, name: str) -> str:
     card = read_card(path)
     evals = card.get("eval", [])
     last = evals[-1] if evals else None
@@ -25,7 +25,7 @@ def row(path: Path) -> str:
     scales = card.get("config", {}).get("objective", {}).get("scales", {})
     last_text = f"{last['return_mean']:.1f} ± {last['return_std']:.1f} (n={len(last['returns'])})" if last else "-"
     best_text = f"{best['return_mean']:.1f} @ {best['env_steps'] // 1000}k" if best else "-"
-    return (f"| `{path.name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
+    return (f"| `{name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
             f"{scales.get('reward', '-')} | {card.get('seed')} | {card.get('preset')} | {card.get('env_steps')} | "
             f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} |")
 
@@ -34,11 +34,13 @@ def table(folder: Path) -> str:
     head = ("| checkpoint | method | task | background | lambda4 | seed | preset | env steps | wall time | "
             "eval clips | final eval return | best eval |\n|" + "---|" * 12)
     rows = []
-    for path in sorted(folder.glob("*.safetensors")):
+    for path in sorted([*folder.glob("*.safetensors"), *folder.glob("*/*.safetensors")]):
+        if ".probe-" in path.name:
+            continue
         try:
-            rows.append(row(path))
+            rows.append(row(path, str(path.relative_to(folder))))
         except CheckpointError as e:
-            rows.append(f"| `{path.name}` | unreadable: {e} |" + " |" * 10)
+            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 10)
     return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 11)
 
 

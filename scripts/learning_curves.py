@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from tpc_core.checkpoint import read_card
 
 
@@ -37,16 +39,21 @@ def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict
 
 def table(cards: dict[str, dict]) -> str:
     steps = sorted({e["env_steps"] for c in cards.values() for e in c.get("eval", [])})
-    head = "| env steps | " + " | ".join(cards) + " |\n|" + "---|" * (len(cards) + 1)
+    many = len(cards) > 1
+    head = ("| env steps | " + " | ".join(cards) + (" | mean +- std" if many else "") + " |\n|"
+            + "---|" * (len(cards) + 1 + many))
     rows = []
     for s in steps:
-        cells = []
+        cells, values = [], []
         for c in cards.values():
             hit = [e["return_mean"] for e in c.get("eval", []) if e["env_steps"] == s]
             cells.append(f"{hit[0]:.1f}" if hit else "-")
+            values += hit[:1]
+        if many:
+            cells.append(f"{np.mean(values):.1f} +- {np.std(values):.1f}" if len(values) == len(cards) else "-")
         rows.append(f"| {s // 1000}k | " + " | ".join(cells) + " |")
     walls = " | ".join(f"{c.get('wall_time_s', 0) / 60:.0f} min" for c in cards.values())
-    rows.append(f"| wall time | {walls} |")
+    rows.append(f"| wall time | {walls} |" + (" |" if many else ""))
     return "\n".join([head, *rows])
 
 

@@ -83,7 +83,7 @@ def test_actor_gradients_flow_through_dynamics_but_do_not_update_model():
     from tpc_core.agent import frozen
 
     with frozen(agent.wm, agent.value):
-        _, _, returns, _ = agent.imagine_returns(start)
+        returns = agent.imagine_returns(start).returns
         behavior.actor_loss(returns).backward()
     assert all(g is None for g in _grads(agent.wm))
     assert any(g is not None and g.abs().sum() > 0 for g in _grads(agent.actor))

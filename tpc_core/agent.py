@@ -7,6 +7,7 @@ import contextlib
 import copy
 import warnings
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -38,6 +39,18 @@ def frozen(*modules: nn.Module) -> Iterator[None]:
     finally:
         for p in params:
             p.requires_grad_(True)
+
+
+class Imagination(NamedTuple):
+    """What :meth:`Agent.imagine_returns` imagined; time-major."""
+
+    states: Latent  # steps 1..H
+    actions: torch.Tensor  # (H, N, A) taken at steps 0..H-1
+    returns: torch.Tensor  # (H-1, N) lambda-returns of steps 1..H-1
+    reward: torch.Tensor  # (H, N) imagined rewards of steps 1..H
+    mean: torch.Tensor  # (H, N, A) the actor's pre-squash mean at steps 0..H-1
+    std: torch.Tensor  # (H, N, A) and its std
+    neg_log_prob: torch.Tensor | None  # (H, N) -log pi(a_t), only with the entropy bonus
 
 
 class WorldModel(nn.Module):
@@ -122,7 +135,6 @@ class Agent(nn.Module):
         }
         self.updates = 0
         self.skipped_updates = 0
-        self.last_entropy: torch.Tensor | None = None
 
     @property
     def device(self) -> torch.device:
@@ -153,30 +165,33 @@ class Agent(nn.Module):
         loss = -sum(scales[k] * v for k, v in terms.items())
         return loss, terms, out
 
-    def imagine_returns(self, start: Latent) -> tuple[Latent, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Imagine H steps with the actor from ``start`` (N, ...); returns states, actions, lambda-returns
-        (H-1, N) and the imagined rewards. Gradients reach the actor through the dynamics.
-        ``self.last_entropy`` keeps ``-log pi(a_t)`` of the imagined actions (H, N) for the entropy bonus."""
+    def imagine_returns(self, start: Latent) -> Imagination:
+        """Imagine H steps with the actor from ``start`` (N, ...): states, actions, lambda-returns (H-1, N),
+        imagined rewards, and the actor's output at each imagined step (for the entropy bonus and its
+        diagnostics). Gradients reach the actor through the dynamics."""
         b = self.cfg.behavior
-        neg_log_probs = []
+        params, neg_log_probs = [], []
 
         def policy(state: Latent) -> torch.Tensor:
             # the actor sees detached features (as Dreamer's and the authors' code): gradients reach it through
             # the dynamics from its actions to the later states, not back through its own inputs
-            dist = self.actor(state.feat().detach())
+            mean, std = self.actor.params(state.feat().detach())
+            dist = self.actor.dist(mean, std)
             action = dist.rsample()
+            params.append((mean, std))
             if b.actor_entropy:
                 neg_log_probs.append(-dist.log_prob(action))
             return action
 
         states, actions = self.wm.rssm.imagine(start, policy, b.horizon)
-        self.last_entropy = torch.stack(neg_log_probs) if neg_log_probs else None
         feat = states.feat()
         reward = self.wm.reward_mean(feat)
         critic = self.target_value if b.target_every else self.value
         value = critic(feat).squeeze(-1)
         returns = behavior.lambda_return(reward[:-1], value[1:], value[-1], b.gamma, b.lam)  # (H-1, N)
-        return states, actions, returns, reward
+        mean, std = (torch.stack(x) for x in zip(*params, strict=True))
+        return Imagination(states, actions, returns, reward, mean, std,
+                           torch.stack(neg_log_probs) if neg_log_probs else None)
 
     def train_step(self, batch: dict[str, torch.Tensor], behave: bool = True) -> dict[str, float]:
         """One world-model update and (unless ``behave`` is False) one actor and one value update."""
@@ -193,13 +208,14 @@ class Agent(nn.Module):
                 idx = torch.randperm(start.deter.shape[0], device=start.deter.device)[: b.start_states]
                 start = start.map(lambda x: x[idx])
             with frozen(self.wm, self.value):
-                states, _, returns, reward = self.imagine_returns(start)
+                im = self.imagine_returns(start)
+                states, returns, reward = im.states, im.returns, im.reward
                 weights = behavior.discount_weights(returns.shape[0], b.gamma, returns) if b.discount_weight else None
                 # actions 0..H-2 lead to the states whose returns are optimised
-                entropy = self.last_entropy[:-1] if self.last_entropy is not None else None
+                entropy = im.neg_log_prob[:-1] if im.neg_log_prob is not None else None
                 a_loss = behavior.actor_loss(returns, weights, entropy, b.actor_entropy)
             metrics["grad_norm/actor"], ok = self._optimize("actor", a_loss, list(self.actor.parameters()))
-            metrics.update(self.actor.stats(states.feat().detach()[:-1]))
+            metrics.update(self.actor.summarize(im.mean[:-1], im.std[:-1]))
             if entropy is not None:
                 metrics["actor/entropy"] = float(entropy.detach().mean())
             skipped |= not ok

@@ -104,23 +104,32 @@ class Actor(nn.Module):
         self.raw_init_std = math.log(math.exp(init_std) - 1.0)
         self.mean_scale = mean_scale
 
-    def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+    def params(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-squash mean ``s * tanh(x / s)`` and std ``softplus(x + raw_init_std) + 1e-4``."""
         mean, std = self.net(feat).float().chunk(2, -1)
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
-        std = nn.functional.softplus(std + self.raw_init_std) + 1e-4
-        base = Independent(Normal(mean, std), 1)
-        return TransformedDistribution(base, [TanhTransform(cache_size=1)])
+        return mean, nn.functional.softplus(std + self.raw_init_std) + 1e-4
 
-    @torch.no_grad()
-    def stats(self, feat: torch.Tensor) -> dict[str, float]:
+    @staticmethod
+    def dist(mean: torch.Tensor, std: torch.Tensor) -> TransformedDistribution:
+        """The tanh-squashed Normal of :meth:`params`."""
+        return TransformedDistribution(Independent(Normal(mean, std), 1), [TanhTransform(cache_size=1)])
+
+    def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+        return self.dist(*self.params(feat))
+
+    @staticmethod
+    def summarize(mean: torch.Tensor, std: torch.Tensor) -> dict[str, float]:
         """Saturation diagnostics: mean |pre-squash mean| (5 = saturated), mean std, mean |mode action|."""
-        mean, std = self.net(feat).float().chunk(2, -1)
-        mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
-        std = nn.functional.softplus(std + self.raw_init_std) + 1e-4
+        mean, std = mean.detach(), std.detach()
         return {"actor/mean_abs": float(mean.abs().mean()), "actor/std": float(std.mean()),
                 "actor/mode_abs": float(torch.tanh(mean).abs().mean())}
 
+    @torch.no_grad()
+    def stats(self, feat: torch.Tensor) -> dict[str, float]:
+        """:meth:`summarize` of the actor's output on ``feat``."""
+        return self.summarize(*self.params(feat))
+
     def mode(self, feat: torch.Tensor) -> torch.Tensor:
         """Deterministic action tanh(mean) (Dreamer's code instead keeps the likeliest of 100 samples)."""
-        mean, _ = self.net(feat).float().chunk(2, -1)
-        return torch.tanh(self.mean_scale * torch.tanh(mean / self.mean_scale))
+        return torch.tanh(self.params(feat)[0])

@@ -174,3 +174,19 @@ def test_train_step_with_entropy_bonus_logs_it():
     assert {"actor/entropy", "actor/std", "actor/mean_abs", "reward/r2"} <= set(metrics)
     assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
     assert "actor/entropy" not in Agent(make_config("debug", "tpc"), 1, device="cpu").train_step(_batch(cfg))
+
+
+def test_preprocess_values_and_channels_last_layout():
+    """[-0.5, 0.5] pixels as REFERENCE.md gives them, laid out so the conv input needs no further copy."""
+    from tpc_core.nets import ConvEncoder, preprocess
+
+    obs = torch.randint(0, 256, (4, 3, 64, 64, 3), dtype=torch.uint8).transpose(0, 1)  # (T, B) view, as in a batch
+    image = preprocess(obs)
+    assert image.shape == (3, 4, 3, 64, 64)
+    torch.testing.assert_close(image, obs.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5, rtol=0, atol=1e-7)
+    flat = image.reshape(-1, 3, 64, 64)
+    assert flat.data_ptr() == image.data_ptr() and flat.is_contiguous(memory_format=torch.channels_last)
+    enc = ConvEncoder(depth=4)
+    fp32 = enc(image)
+    enc.channels_last = True
+    torch.testing.assert_close(enc(image), fp32)  # the layout changes speed, not values

@@ -26,8 +26,14 @@ def glorot_init(module: nn.Module) -> None:
 
 
 def preprocess(obs: torch.Tensor) -> torch.Tensor:
-    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1)."""
-    return obs.permute(*range(obs.dim() - 3), -1, -3, -2).float() / 255.0 - 0.5
+    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1).
+
+    The result is a permuted view that keeps the pixels' HWC order in memory, i.e. it is already
+    ``channels_last`` for the conv nets: one float copy instead of three (a quarter of a ``cpu`` update went to
+    copying and re-laying out the batch's frames).
+    """
+    x = obs.contiguous().float().div_(255.0).sub_(0.5)
+    return x.permute(*range(obs.dim() - 3), -1, -3, -2)
 
 
 class ConvEncoder(nn.Module):
@@ -41,7 +47,7 @@ class ConvEncoder(nn.Module):
         layers: list[nn.Module] = []
         channels = 3
         for i in range(4):
-            layers += [nn.Conv2d(channels, depth * 2**i, 4, stride=2), nn.ReLU()]
+            layers += [nn.Conv2d(channels, depth * 2**i, 4, stride=2), nn.ReLU(inplace=True)]
             channels = depth * 2**i
         self.net = nn.Sequential(*layers)
         size = image_size
@@ -54,8 +60,7 @@ class ConvEncoder(nn.Module):
         """(..., 3, H, W) float -> (..., embed_dim)."""
         lead = image.shape[:-3]
         x = image.reshape(-1, *image.shape[-3:])
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
+        x = x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
         return self.net(x).reshape(*lead, -1)
 
 

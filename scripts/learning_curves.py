@@ -15,6 +15,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import read_card
 
@@ -110,14 +111,8 @@ def main() -> None:
         figure(cards, args.out, args.target)
         print(f"wrote {args.out}")
     if args.readme:
-        begin, end = f"<!-- curves:{args.name}:begin -->", f"<!-- curves:{args.name}:end -->"
-        readme = args.readme.read_text()
-        if begin not in readme or end not in readme:
-            raise SystemExit(f"{args.readme} lacks the markers {begin} ... {end}")
-        head, rest = readme.split(begin, 1)
-        _, tail = rest.split(end, 1)
         image = f"\n\n![curves]({args.out.relative_to(args.readme.parent)})" if args.out else ""
-        args.readme.write_text(f"{head}{begin}\n{text}{image}\n{end}{tail}")
+        rewrite_block(args.readme, f"curves:{args.name}", text + image)
         print(f"rewrote the {args.name} block of {args.readme}")
 
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from readme_blocks import rewrite_block
+
 from tpc_core.checkpoint import CheckpointError, read_card
 
 ROOT = Path(__file__).resolve().parent.parent
-BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
 def row(path: Path, name: str) -> str:
@@ -54,12 +55,7 @@ def main() -> None:
     if args.print:
         print(text)
         return
-    readme = args.readme.read_text()
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f"{args.readme} lacks the markers {BEGIN} ... {END}")
-    head, rest = readme.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    args.readme.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
+    rewrite_block(args.readme, "results", text)
     print(f"wrote {len(text.splitlines()) - 2} rows to {args.readme}")
 
 

@@ -104,22 +104,3 @@ def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_p
     assert again.returncode == 0 and again.stdout.count("skip ") == 3
     bad = subprocess.run([*cmd[:2], "--jobs", "0"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--jobs" in bad.stderr
-
-
-def test_learning_curves_table_counts_runs_reaching_the_target():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "scripts" / "learning_curves.py"
-    spec = importlib.util.spec_from_file_location("learning_curves", path)
-    lc = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(lc)
-
-    def card(seed, returns):
-        return {"method": "tpc", "seed": seed, "wall_time_s": 600.0,
-                "eval": [{"env_steps": 10_000 * (i + 1), "return_mean": r} for i, r in enumerate(returns)]}
-
-    cards = {"a": card(0, [100.0, 300.0]), "b": card(1, [50.0, 200.0])}
-    text = lc.table(cards)
-    assert "| 20k | 300.0 | 200.0 | 250.0 +- 50.0 |" in text and "10 min" in text
-    assert "1 of 2 runs reach a final eval return >= 250" in lc.summary(cards, 250.0)

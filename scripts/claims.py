@@ -1,0 +1,132 @@
+"""The paper's four claims, measured on the shipped checkpoints (README "Claims at CPU scale").
+
+    python scripts/claims.py                      # print the table
+    python scripts/claims.py --readme README.md   # also rewrite the <!-- claims:begin/end --> block
+
+(a) standard background: TPC's return within 20% of Dreamer's at the same budget;
+(b) natural video: TPC's return above Dreamer's by a clear margin (at least 20% higher, evaluated on the
+    test clips);
+(c) random background: TPC's probe reconstructs the agent better than the background (foreground error below
+    background error) and Dreamer's shows the opposite, from ``python -m tpc_core.analyze`` on the three
+    random-background world models (its ``analysis.json``);
+(d) SPC alone fails where TPC learns: SPC's return below 80% of TPC's on a background where TPC's is at
+    least 20% above random actions' (``--random-return``: the prefill episodes' ``train/return`` in any
+    cartpole run's ``metrics.jsonl``, ~73).
+
+Returns are the final evaluation of each run, averaged over its seeds (n = seeds); runs are the cards of
+``checkpoints/*.safetensors`` and ``checkpoints/seeds/*.safetensors`` with lambda4 = 1 that interacted with
+the environment (not the world-model-only runs, not ``ablations/``). Every number comes from a card or
+the analysis JSON; the thresholds are the constants below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from readme_blocks import rewrite_block
+
+from tpc_core.checkpoint import CheckpointError, read_card
+
+ROOT = Path(__file__).resolve().parent.parent
+WITHIN = 0.2  # (a): |TPC / Dreamer - 1| <= WITHIN
+MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN and TPC learns
+ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
+ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
+                                                       for m in ("tpc", "spc", "dreamer"))
+               + " --background random --out assets/analysis/cartpole_random")
+
+
+def final_returns(folder: Path, task: str = "cartpole_swingup") -> dict[tuple[str, str], list[float]]:
+    """``{(method, background): [final eval return per seed]}`` of the comparable runs in ``folder``."""
+    out: dict[tuple[str, str], list[float]] = {}
+    for path in sorted([*folder.glob("*.safetensors"), *(folder / "seeds").glob("*.safetensors")]):
+        if ".probe-" in path.name:
+            continue
+        try:
+            card = read_card(path)
+        except CheckpointError:
+            continue
+        scales = card.get("config", {}).get("objective", {}).get("scales", {})
+        if (card.get("task") != task or card.get("replay_provenance") or not card.get("eval")
+                or scales.get("reward", 1.0) != 1.0):
+            continue
+        out.setdefault((card["method"], card["background"]), []).append(float(card["eval"][-1]["return_mean"]))
+    return out
+
+
+def _stat(values: list[float] | None) -> str:
+    if not values:
+        return "not trained yet"
+    return f"{np.mean(values):.1f} +- {np.std(values):.1f} (n={len(values)})"
+
+
+def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, float | None]:
+    a, b = runs.get((num, background)), runs.get((den, background))
+    text = f"{num} {_stat(a)}; {den} {_stat(b)}"
+    if not a or not b:
+        return text, None
+    ratio = float(np.mean(a) / max(np.mean(b), 1e-8))
+    return f"{text}; ratio {ratio:.2f}", ratio
+
+
+def probe_claim(analysis: Path) -> tuple[str, str]:
+    """Claim (c) from an analysis JSON: each method's held-out probe foreground vs background error."""
+    if not analysis.exists():
+        return "not measured yet", "n/a"
+    doc = json.loads(analysis.read_text())
+    errs = {c["card"]["method"]: c["probe"]["held_out_errors"] for c in doc["checkpoints"]}
+    text = "; ".join(f"{m} fg {e['foreground']:.4f} / bg {e['background']:.4f}" for m, e in errs.items())
+    if "tpc" not in errs or "dreamer" not in errs:
+        return text, "n/a"
+    holds = (errs["tpc"]["foreground"] < errs["tpc"]["background"]
+             and errs["dreamer"]["foreground"] > errs["dreamer"]["background"])
+    return text, "holds" if holds else "does not hold"
+
+
+def claims(folder: Path, analysis: Path, random_return: float = 73.0) -> list[tuple[str, str, str]]:
+    """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
+    runs = final_returns(folder)
+    rows = []
+    text, r = _ratio_claim(runs, "none", "tpc", "dreamer")
+    rows.append(("(a) standard: TPC within 20% of Dreamer", text,
+                 "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+    text, r = _ratio_claim(runs, "video", "tpc", "dreamer")
+    rows.append(("(b) natural video (test clips): TPC above Dreamer by >= 20%", text,
+                 "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
+    for bg in ("none", "video"):
+        text, r = _ratio_claim(runs, bg, "spc", "tpc")
+        tpc = runs.get(("tpc", bg))
+        learns = bool(tpc) and np.mean(tpc) >= (1 + MARGIN) * random_return
+        verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
+                   else "holds" if r <= 1 - MARGIN else "does not hold")
+        rows.append((f"(d) {'standard' if bg == 'none' else 'natural video'}: SPC below 80% of TPC", text, verdict))
+    return rows
+
+
+def table(rows: list[tuple[str, str, str]]) -> str:
+    head = "| claim | measured (final eval return, mean +- std over seeds) | verdict |\n|---|---|---|"
+    return "\n".join([head, *(f"| {c} | {t} | {v} |" for c, t, v in rows)])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
+    p.add_argument("--analysis", type=Path, default=ANALYSIS,
+                   help=f"analysis.json of the random-background world models (made by: {ANALYZE_CMD}).")
+    p.add_argument("--random-return", type=float, default=73.0,
+                   help="Return of random actions on the task, the level TPC must clear to count as learning (d).")
+    p.add_argument("--readme", type=Path, default=None, help="Also rewrite the claims block of this file.")
+    args = p.parse_args()
+    text = table(claims(args.checkpoints, args.analysis, args.random_return))
+    print(text)
+    if args.readme:
+        rewrite_block(args.readme, "claims", text)
+        print(f"rewrote the claims block of {args.readme}")
+
+
+if __name__ == "__main__":
+    main()

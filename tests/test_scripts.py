@@ -1,0 +1,89 @@
+"""The README-generating scripts: learning curves, the claims table and the README block rewriter."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import pytest
+
+from tpc_core import checkpoint
+from tpc_core.agent import Agent
+from tpc_core.config import make_config
+
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+
+
+@pytest.fixture
+def scripts(monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    return importlib.import_module
+
+
+def test_learning_curves_table_counts_runs_reaching_the_target(scripts):
+    lc = scripts("learning_curves")
+
+    def card(seed, returns):
+        return {"method": "tpc", "seed": seed, "wall_time_s": 600.0,
+                "eval": [{"env_steps": 10_000 * (i + 1), "return_mean": r} for i, r in enumerate(returns)]}
+
+    cards = {"a": card(0, [100.0, 300.0]), "b": card(1, [50.0, 200.0])}
+    text = lc.table(cards)
+    assert "| 20k | 300.0 | 200.0 | 250.0 +- 50.0 |" in text and "10 min" in text
+    assert "1 of 2 runs reach a final eval return >= 250" in lc.summary(cards, 250.0)
+
+
+def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
+    rb = scripts("readme_blocks")
+    readme = tmp_path / "README.md"
+    readme.write_text("top\n<!-- x:begin -->\nold\n<!-- x:end -->\nbottom\n")
+    rb.rewrite_block(readme, "x", "new")
+    assert readme.read_text() == "top\n<!-- x:begin -->\nnew\n<!-- x:end -->\nbottom\n"
+    with pytest.raises(SystemExit, match="lacks the markers"):
+        rb.rewrite_block(readme, "y", "new")
+
+
+def _ship(folder: Path, name: str, method: str, background: str, final: float, reward: float = 1.0,
+          provenance: dict | None = None) -> None:
+    agent = Agent(make_config("debug", method), 1)
+    card = {"method": method, "task": "cartpole_swingup", "background": background, "seed": 0,
+            "eval": [{"env_steps": 100_000, "return_mean": final}],
+            "config": {"objective": {"scales": {"reward": reward}}}, "replay_provenance": provenance}
+    checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
+
+
+def test_claims_from_cards_and_analysis(scripts, tmp_path):
+    cl = scripts("claims")
+    ckpts = tmp_path / "checkpoints"
+    _ship(ckpts, "tpc_none", "tpc", "none", 200.0)
+    _ship(ckpts / "seeds", "tpc_none_s1", "tpc", "none", 100.0)  # TPC standard: 150 +- 50 (n=2)
+    _ship(ckpts, "dreamer_none", "dreamer", "none", 160.0)
+    _ship(ckpts, "spc_none", "spc", "none", 75.0)
+    _ship(ckpts, "tpc_video", "tpc", "video", 130.0)
+    _ship(ckpts, "dreamer_video", "dreamer", "video", 120.0)
+    _ship(ckpts, "tpc_video_r1000", "tpc", "video", 900.0, reward=1000.0)  # not comparable: lambda4 = 1000
+    _ship(ckpts, "tpc_random_wm", "tpc", "random", 900.0, provenance={"set": "x"})  # world model only
+    _ship(ckpts / "ablations", "tpc_none_x", "tpc", "none", 900.0)  # ablations are not the method
+    analysis = tmp_path / "analysis.json"
+    errors = {"tpc": (0.01, 0.05), "spc": (0.03, 0.04), "dreamer": (0.02, 0.01)}
+    analysis.write_text(json.dumps({"checkpoints": [
+        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
+        for m, (fg, bg) in errors.items()]}))
+
+    assert cl.final_returns(ckpts) == {("tpc", "none"): [100.0, 200.0], ("dreamer", "none"): [160.0],
+                                       ("spc", "none"): [75.0], ("tpc", "video"): [130.0],
+                                       ("dreamer", "video"): [120.0]}
+    rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)}
+    assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2); dreamer 160.0 +- 0.0 (n=1); ratio 0.94", "holds")
+    assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
+    assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
+    d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)")]
+    assert d == ["holds", "n/a"]  # standard: 75 / 150 = 0.5; video: SPC not trained
+    assert cl.probe_claim(tmp_path / "missing.json") == ("not measured yet", "n/a")
+    errors["dreamer"] = (0.005, 0.01)
+    analysis.write_text(json.dumps({"checkpoints": [
+        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
+        for m, (fg, bg) in errors.items()]}))
+    assert cl.probe_claim(analysis)[1] == "does not hold"
+    assert "| (a) standard" in cl.table(cl.claims(ckpts, analysis))

@@ -13,7 +13,9 @@
     least 20% above random actions' (``--random-return``: the prefill episodes' ``train/return`` in any
     cartpole run's ``metrics.jsonl``, ~73).
 
-Returns are the final evaluation of each run, averaged over its seeds (n = seeds); runs are the cards of
+Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
+(``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
+averaged over seeds (n = seeds); runs are the cards of
 ``checkpoints/*.safetensors`` and ``checkpoints/seeds/*.safetensors`` with lambda4 = 1 that interacted with
 the environment (not the world-model-only runs, not ``ablations/``). Every number comes from a card or
 the analysis JSON; the thresholds are the constants below.
@@ -26,6 +28,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from evaluate_checkpoints import RESULTS, comparable, current, load_results
 from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import CheckpointError, read_card
@@ -39,12 +42,13 @@ ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpo
                + " --background random --out assets/analysis/cartpole_random")
 
 
-def final_returns(folder: Path, task: str = "cartpole_swingup") -> dict[tuple[str, str], list[float]]:
-    """``{(method, background): [final eval return per seed]}`` of the comparable runs in ``folder``."""
-    out: dict[tuple[str, str], list[float]] = {}
-    for path in sorted([*folder.glob("*.safetensors"), *(folder / "seeds").glob("*.safetensors")]):
-        if ".probe-" in path.name:
-            continue
+def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup"
+                  ) -> dict[tuple[str, str], list[tuple[float, int]]]:
+    """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder``: the
+    many-episode evaluation of ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very
+    file, else the card's final (one-episode) evaluation."""
+    out: dict[tuple[str, str], list[tuple[float, int]]] = {}
+    for path in comparable(folder):
         try:
             card = read_card(path)
         except CheckpointError:
@@ -53,14 +57,19 @@ def final_returns(folder: Path, task: str = "cartpole_swingup") -> dict[tuple[st
         if (card.get("task") != task or card.get("replay_provenance") or not card.get("eval")
                 or scales.get("reward", 1.0) != 1.0):
             continue
-        out.setdefault((card["method"], card["background"]), []).append(float(card["eval"][-1]["return_mean"]))
+        entry = current(results or {}, path)
+        value = ((float(entry["mean"]), int(entry["episodes"])) if entry
+                 else (float(card["eval"][-1]["return_mean"]), len(card["eval"][-1].get("returns", [0]))))
+        out.setdefault((card["method"], card["background"]), []).append(value)
     return out
 
 
-def _stat(values: list[float] | None) -> str:
-    if not values:
+def _stat(runs: list[tuple[float, int]] | None) -> str:
+    if not runs:
         return "not trained yet"
-    return f"{np.mean(values):.1f} +- {np.std(values):.1f} (n={len(values)})"
+    values, episodes = [r for r, _ in runs], sorted({e for _, e in runs})
+    return (f"{np.mean(values):.1f} +- {np.std(values):.1f} (n={len(values)}, "
+            f"{'/'.join(map(str, episodes))} episode{'s' if episodes != [1] else ''} each)")
 
 
 def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, float | None]:
@@ -68,7 +77,7 @@ def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, 
     text = f"{num} {_stat(a)}; {den} {_stat(b)}"
     if not a or not b:
         return text, None
-    ratio = float(np.mean(a) / max(np.mean(b), 1e-8))
+    ratio = float(np.mean([r for r, _ in a]) / max(np.mean([r for r, _ in b]), 1e-8))
     return f"{text}; ratio {ratio:.2f}", ratio
 
 
@@ -86,9 +95,10 @@ def probe_claim(analysis: Path) -> tuple[str, str]:
     return text, "holds" if holds else "does not hold"
 
 
-def claims(folder: Path, analysis: Path, random_return: float = 73.0) -> list[tuple[str, str, str]]:
+def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None
+           ) -> list[tuple[str, str, str]]:
     """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
-    runs = final_returns(folder)
+    runs = final_returns(folder, results)
     rows = []
     text, r = _ratio_claim(runs, "none", "tpc", "dreamer")
     rows.append(("(a) standard: TPC within 20% of Dreamer", text,
@@ -100,7 +110,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0) -> list[tu
     for bg in ("none", "video"):
         text, r = _ratio_claim(runs, bg, "spc", "tpc")
         tpc = runs.get(("tpc", bg))
-        learns = bool(tpc) and np.mean(tpc) >= (1 + MARGIN) * random_return
+        learns = bool(tpc) and np.mean([r for r, _ in tpc]) >= (1 + MARGIN) * random_return
         verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
                    else "holds" if r <= 1 - MARGIN else "does not hold")
         rows.append((f"(d) {'standard' if bg == 'none' else 'natural video'}: SPC below 80% of TPC", text, verdict))
@@ -108,7 +118,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0) -> list[tu
 
 
 def table(rows: list[tuple[str, str, str]]) -> str:
-    head = "| claim | measured (final eval return, mean +- std over seeds) | verdict |\n|---|---|---|"
+    head = "| claim | measured (final policy's return, mean +- std over seeds) | verdict |\n|---|---|---|"
     return "\n".join([head, *(f"| {c} | {t} | {v} |" for c, t, v in rows)])
 
 
@@ -117,11 +127,13 @@ def main() -> None:
     p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
     p.add_argument("--analysis", type=Path, default=ANALYSIS,
                    help=f"analysis.json of the random-background world models (made by: {ANALYZE_CMD}).")
+    p.add_argument("--evaluation", type=Path, default=RESULTS,
+                   help="Many-episode returns from scripts/evaluate_checkpoints.py (used where current).")
     p.add_argument("--random-return", type=float, default=73.0,
                    help="Return of random actions on the task, the level TPC must clear to count as learning (d).")
     p.add_argument("--readme", type=Path, default=None, help="Also rewrite the claims block of this file.")
     args = p.parse_args()
-    text = table(claims(args.checkpoints, args.analysis, args.random_return))
+    text = table(claims(args.checkpoints, args.analysis, args.random_return, load_results(args.evaluation)))
     print(text)
     if args.readme:
         rewrite_block(args.readme, "claims", text)

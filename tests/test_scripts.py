@@ -71,11 +71,12 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
         {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
         for m, (fg, bg) in errors.items()]}))
 
-    assert cl.final_returns(ckpts) == {("tpc", "none"): [100.0, 200.0], ("dreamer", "none"): [160.0],
-                                       ("spc", "none"): [75.0], ("tpc", "video"): [130.0],
-                                       ("dreamer", "video"): [120.0]}
+    assert cl.final_returns(ckpts) == {("tpc", "none"): [(100.0, 1), (200.0, 1)], ("dreamer", "none"): [(160.0, 1)],
+                                       ("spc", "none"): [(75.0, 1)], ("tpc", "video"): [(130.0, 1)],
+                                       ("dreamer", "video"): [(120.0, 1)]}
     rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)}
-    assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2); dreamer 160.0 +- 0.0 (n=1); ratio 0.94", "holds")
+    assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 +- 0.0 (n=1, 1 episode each); "
+                           "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
     d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)")]
@@ -87,3 +88,35 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
         for m, (fg, bg) in errors.items()]}))
     assert cl.probe_claim(analysis)[1] == "does not hold"
     assert "| (a) standard" in cl.table(cl.claims(ckpts, analysis))
+
+    # a many-episode evaluation of the very file replaces the card's one episode; a stale one is ignored
+    ev = scripts("evaluate_checkpoints")
+    dreamer = ckpts / "dreamer_none.safetensors"
+    results = {ev.key_of(dreamer): {"sha256": ev.checkpoint_hash(dreamer), "mean": 100.0, "episodes": 10}}
+    a = next(r for r in cl.claims(ckpts, analysis, results=results) if r[0].startswith("(a)"))
+    assert "dreamer 100.0 +- 0.0 (n=1, 10 episodes each); ratio 1.50" in a[1] and a[2] == "does not hold"
+    results[ev.key_of(dreamer)]["sha256"] = "0" * 64
+    assert cl.final_returns(ckpts, results)[("dreamer", "none")] == [(160.0, 1)]
+
+
+def test_evaluate_checkpoints_end_to_end(tmp_path):
+    """Real episodes of a debug agent; the second run keeps the result of the unchanged file."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "a.safetensors"
+    checkpoint.save(path, Agent(make_config("debug", "tpc"), 1), {"method": "tpc", "eval_split": "train"},
+                    optimizer=False, half=True)
+    out = tmp_path / "eval.json"
+    cmd = [sys.executable, str(SCRIPTS / "evaluate_checkpoints.py"), str(path), "--episodes", "2", "--out", str(out),
+           "--no-progress"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    entry = json.loads(out.read_text())[str(path.resolve())]
+    assert entry["episodes"] == 2 and len(entry["returns"]) == 2 and entry["split"] == "train"
+    assert abs(entry["mean"] - sum(entry["returns"]) / 2) < 0.01
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and again.stdout.startswith("keep ")
+    bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "not found" in bad.stderr

@@ -89,14 +89,24 @@ def choices(ctx: AppContext) -> list[tuple[str, str]]:
     return [(i.label, i.path) for i in ctx.catalog.checkpoints()]
 
 
+def _trio_rank(info: CheckpointInfo) -> int:
+    return TRIO.index(info.method) if info.method in TRIO else len(TRIO)
+
+
+def _in_subfolder(info: CheckpointInfo) -> bool:
+    """Seeds and ablations live in subfolders; the shipped set is the top level."""
+    return "/" in info.name
+
+
 def default_single(infos: list[CheckpointInfo]) -> str | None:
-    """The most trained checkpoint (ties: the first listed)."""
-    return max(infos, key=lambda i: i.env_steps).path if infos else None
+    """The most trained checkpoint of the top level (then of subfolders); ties go to TRIO's order (TPC first),
+    then to the first listed."""
+    return min(infos, key=lambda i: (_in_subfolder(i), -i.env_steps, _trio_rank(i))).path if infos else None
 
 
 def default_trio(infos: list[CheckpointInfo]) -> list[str]:
-    """One checkpoint per method of TRIO (most trained first) on the task of the first match."""
-    ranked = sorted(infos, key=lambda i: (TRIO.index(i.method) if i.method in TRIO else 9, -i.env_steps))
+    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match."""
+    ranked = sorted(infos, key=lambda i: (_trio_rank(i), _in_subfolder(i), -i.env_steps))
     if not ranked:
         return []
     task = ranked[0].task

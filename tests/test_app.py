@@ -87,6 +87,21 @@ def test_catalog_lists_cards_and_skips_probe_files(ctx, ckpt_dir):
     assert sorted(Path(p).stem for p in h.default_trio(infos)) == sorted(f"debug_{m}" for m in METHODS)
 
 
+def test_defaults_prefer_the_top_level_then_tpc(ctx):
+    """Seeds and ablations (subfolders) never displace the shipped set; equal budgets open on TPC."""
+    import dataclasses
+
+    infos = ctx.catalog.checkpoints()
+    tpc = next(i for i in infos if i.method == "tpc")
+    ablation = dataclasses.replace(tpc, name="ablations/x", path="ablations/x.safetensors",
+                                   env_steps=tpc.env_steps * 10)
+    others = [dataclasses.replace(i, env_steps=tpc.env_steps) for i in infos if i.method != "tpc"]
+    ranked = sorted([ablation, *others, tpc], key=lambda i: i.method)  # the catalog's order: dreamer first
+    assert h.default_single(ranked) == tpc.path
+    assert tpc.path in h.default_trio(ranked) and ablation.path not in h.default_trio(ranked)
+    assert h.default_single([ablation]) == ablation.path and h.default_single([]) is None
+
+
 def test_missing_folder_says_so_and_offers_training(tmp_path):
     bad = make_ctx(tmp_path / "nowhere", tmp_path / "runs")
     text, button = h.banner(bad)

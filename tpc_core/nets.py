@@ -29,8 +29,8 @@ def preprocess(obs: torch.Tensor) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1).
 
     The result is a permuted view that keeps the pixels' HWC order in memory, i.e. it is already
-    ``channels_last`` for the conv nets: one float copy instead of three (a quarter of a ``cpu`` update went to
-    copying and re-laying out the batch's frames).
+    ``channels_last`` for the conv nets: one float copy instead of three (under the profiler ~18% of a ``cpu``
+    update went to copying and re-laying out the batch's frames).
     """
     x = obs.contiguous().float().div_(255.0).sub_(0.5)
     return x.permute(*range(obs.dim() - 3), -1, -3, -2)

@@ -68,8 +68,12 @@ def _stat(runs: list[tuple[float, int]] | None) -> str:
     if not runs:
         return "not trained yet"
     values, episodes = [r for r, _ in runs], sorted({e for _, e in runs})
-    return (f"{np.mean(values):.1f} +- {np.std(values):.1f} (n={len(values)}, "
+    return (f"{_mean(runs):.1f} +- {np.std(values):.1f} (n={len(values)}, "
             f"{'/'.join(map(str, episodes))} episode{'s' if episodes != [1] else ''} each)")
+
+
+def _mean(runs: list[tuple[float, int]]) -> float:
+    return float(np.mean([r for r, _ in runs]))
 
 
 def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, float | None]:
@@ -77,7 +81,7 @@ def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, 
     text = f"{num} {_stat(a)}; {den} {_stat(b)}"
     if not a or not b:
         return text, None
-    ratio = float(np.mean([r for r, _ in a]) / max(np.mean([r for r, _ in b]), 1e-8))
+    ratio = _mean(a) / max(_mean(b), 1e-8)
     return f"{text}; ratio {ratio:.2f}", ratio
 
 
@@ -110,7 +114,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     for bg in ("none", "video"):
         text, r = _ratio_claim(runs, bg, "spc", "tpc")
         tpc = runs.get(("tpc", bg))
-        learns = bool(tpc) and np.mean([r for r, _ in tpc]) >= (1 + MARGIN) * random_return
+        learns = bool(tpc) and _mean(tpc) >= (1 + MARGIN) * random_return
         verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
                    else "holds" if r <= 1 - MARGIN else "does not hold")
         rows.append((f"(d) {'standard' if bg == 'none' else 'natural video'}: SPC below 80% of TPC", text, verdict))

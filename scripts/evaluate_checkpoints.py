@@ -20,7 +20,7 @@ import torch
 
 from tpc_core.analysis.cache import checkpoint_hash
 from tpc_core.analysis.evaluation import evaluate_returns
-from tpc_core.checkpoint import load_agent, read_card
+from tpc_core.checkpoint import load_agent
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "assets" / "evaluation.json"
@@ -49,8 +49,8 @@ def current(results: dict[str, dict], path: Path) -> dict | None:
 
 
 def evaluate(path: Path, episodes: int, seed: int, progress: bool = True) -> dict:
-    card = read_card(path)
     agent = load_agent(path)
+    card = agent.card
     split = card.get("eval_split", "train")
     tick = time.perf_counter()
     res = evaluate_returns(agent, agent.cfg.env, episodes, split=split, seed=seed,

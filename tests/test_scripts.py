@@ -53,6 +53,13 @@ def _ship(folder: Path, name: str, method: str, background: str, final: float, r
     checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
 
 
+def _write_analysis(path: Path, errors: dict[str, tuple[float, float]]) -> None:
+    """The part of ``python -m tpc_core.analyze``'s JSON that claim (c) reads: held-out probe fg/bg errors."""
+    path.write_text(json.dumps({"checkpoints": [
+        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
+        for m, (fg, bg) in errors.items()]}))
+
+
 def test_claims_from_cards_and_analysis(scripts, tmp_path):
     cl = scripts("claims")
     ckpts = tmp_path / "checkpoints"
@@ -67,9 +74,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     _ship(ckpts / "ablations", "tpc_none_x", "tpc", "none", 900.0)  # ablations are not the method
     analysis = tmp_path / "analysis.json"
     errors = {"tpc": (0.01, 0.05), "spc": (0.03, 0.04), "dreamer": (0.02, 0.01)}
-    analysis.write_text(json.dumps({"checkpoints": [
-        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
-        for m, (fg, bg) in errors.items()]}))
+    _write_analysis(analysis, errors)
 
     assert cl.final_returns(ckpts) == {("tpc", "none"): [(100.0, 1), (200.0, 1)], ("dreamer", "none"): [(160.0, 1)],
                                        ("spc", "none"): [(75.0, 1)], ("tpc", "video"): [(130.0, 1)],
@@ -83,9 +88,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert d == ["holds", "n/a"]  # standard: 75 / 150 = 0.5; video: SPC not trained
     assert cl.probe_claim(tmp_path / "missing.json") == ("not measured yet", "n/a")
     errors["dreamer"] = (0.005, 0.01)
-    analysis.write_text(json.dumps({"checkpoints": [
-        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
-        for m, (fg, bg) in errors.items()]}))
+    _write_analysis(analysis, errors)
     assert cl.probe_claim(analysis)[1] == "does not hold"
     assert "| (a) standard" in cl.table(cl.claims(ckpts, analysis))
 

@@ -116,9 +116,14 @@ def main() -> int:
     p.add_argument("--shared-random-episodes", type=int, default=5, help="Random-action episodes of the shared set.")
     p.add_argument("--jobs", type=int, default=1, help="Runs trained at once (each with cpu_count // jobs "
                    "torch threads; wall times in the cards then include the sharing).")
+    p.add_argument("--threads", type=int, default=None,
+                   help="Torch threads of each run (default: the preset's with --jobs 1, else cpu_count // jobs); "
+                   "e.g. 1 while another run trains beside this script.")
     args = p.parse_args()
     if args.jobs < 1:
         p.error("--jobs must be at least 1")
+    if args.threads is not None and args.threads < 1:
+        p.error("--threads must be at least 1")
     runs = shipped_set(args.wm_updates)
     names = {r.name for r in runs}
     if args.only:
@@ -144,7 +149,7 @@ def main() -> int:
             todo.append(r)
     # N runs at once, one torch thread each: on 2 cores two 1-thread runs finish ~1.3x sooner than one after
     # the other with 2 threads each (measured: 0.69 s per update each, against 0.40 s alone)
-    threads = max(1, (os.cpu_count() or 1) // args.jobs) if args.jobs > 1 else None
+    threads = args.threads or (max(1, (os.cpu_count() or 1) // args.jobs) if args.jobs > 1 else None)
     running: list[tuple[Run, subprocess.Popen, Path]] = []
     failed = 0
     while todo or running:

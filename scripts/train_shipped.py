@@ -163,7 +163,9 @@ def main() -> int:
             log(progress, f"start {r.name} ({'resume' if (out / 'checkpoint.safetensors').exists() else 'new'})")
             n_shared = (prepare_shared(r, out, args.runs_dir, args.checkpoints, progress, args.shared_episodes,
                                        args.shared_random_episodes) if r.shared is not None else 0)
-            cmd = [sys.executable, "-m", "tpc_core.train", *r.args(args.preset, args.steps, out, n_shared)]
+            # relative to the repository (the run's cwd), so the card's command reruns from any clone
+            rel = out.resolve().relative_to(ROOT) if out.resolve().is_relative_to(ROOT) else out
+            cmd = [sys.executable, "-m", "tpc_core.train", *r.args(args.preset, args.steps, rel, n_shared)]
             if threads is not None:
                 cmd += ["--train.threads", str(threads)]
             with (args.runs_dir / f"{r.name}.log").open("a") as f:

@@ -104,3 +104,5 @@ def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_p
     assert again.returncode == 0 and again.stdout.count("skip ") == 3
     bad = subprocess.run([*cmd[:2], "--jobs", "0"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--jobs" in bad.stderr
+    bad = subprocess.run([*cmd[:2], "--threads", "0"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--threads" in bad.stderr

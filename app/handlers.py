@@ -98,15 +98,22 @@ def _in_subfolder(info: CheckpointInfo) -> bool:
     return "/" in info.name
 
 
+#: The background the Probes tab opens on (and prefers checkpoints trained under): the probe demonstration.
+PROBE_BACKGROUND = "random"
+
+
 def default_single(infos: list[CheckpointInfo]) -> str | None:
     """The most trained checkpoint of the top level (then of subfolders); ties go to TRIO's order (TPC first),
     then to the first listed."""
     return min(infos, key=lambda i: (_in_subfolder(i), -i.env_steps, _trio_rank(i))).path if infos else None
 
 
-def default_trio(infos: list[CheckpointInfo]) -> list[str]:
-    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match."""
-    ranked = sorted(infos, key=lambda i: (_trio_rank(i), _in_subfolder(i), -i.env_steps))
+def default_trio(infos: list[CheckpointInfo], background: str | None = None) -> list[str]:
+    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match;
+    with ``background``, checkpoints trained under it come first (the Probes tab asks for ``random``, where
+    the shipped world models show what TPC, SPC and Dreamer keep of the agent and of the background)."""
+    ranked = sorted(infos, key=lambda i: (background is not None and i.background != background,
+                                          _trio_rank(i), _in_subfolder(i), -i.env_steps))
     if not ranked:
         return []
     task = ranked[0].task

@@ -33,9 +33,9 @@ def hostname(request: gr.Request | None) -> str:
     return name if _HOST.match(name) else "127.0.0.1"
 
 
-def _common(prefix: str, split: bool = True) -> list[Any]:
+def _common(prefix: str, split: bool = True, background: str = "none") -> list[Any]:
     """Background, split, seed and steps controls of one tab."""
-    out = [gr.Radio(list(backgrounds()), value="none", label="background", elem_id=f"{prefix}-background")]
+    out = [gr.Radio(list(backgrounds()), value=background, label="background", elem_id=f"{prefix}-background")]
     if split:
         out.append(gr.Radio(list(SPLITS), value="train", label="clip split", elem_id=f"{prefix}-split"))
     out.append(gr.Number(0, label="seed", precision=0, minimum=0, elem_id=f"{prefix}-seed"))
@@ -49,6 +49,7 @@ def build(ctx: AppContext) -> gr.Blocks:
     opts = h.choices(ctx)
     first = h.default_single(ctx.catalog.checkpoints())
     trio = h.default_trio(ctx.catalog.checkpoints())
+    probe_trio = h.default_trio(ctx.catalog.checkpoints(), background=h.PROBE_BACKGROUND)
     scales = h.reward_scales(ctx)
     banner_text, banner_button = h.banner(ctx)
     with gr.Blocks(title="TPC study app", analytics_enabled=False) as demo:
@@ -101,10 +102,11 @@ def build(ctx: AppContext) -> gr.Blocks:
                 l_plot = gr.Plot(elem_id="latents-plot")
                 l_viser = gr.HTML(h.viewer_html(ctx, "pending"), elem_id="latents-viser")
             with gr.Tab("Probes", id="probes", elem_id="tab-probes"):
-                p_ckpts = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
-                                      label="checkpoints (up to 3, one task)", elem_id="probes-checkpoints")
+                p_ckpts = gr.Dropdown(opts, value=probe_trio, multiselect=True, max_choices=3,
+                                      allow_custom_value=True, label="checkpoints (up to 3, one task)",
+                                      elem_id="probes-checkpoints")
                 with gr.Row():
-                    p_common = _common("probes", split=False)
+                    p_common = _common("probes", split=False, background=h.PROBE_BACKGROUND)
                 p_run = gr.Button("Reconstruct", variant="primary", elem_id="probes-run")
                 p_status = gr.Markdown(elem_id="probes-status")
                 p_grid = gr.Image(label="ground truth and probe reconstructions", format="png",

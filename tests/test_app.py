@@ -100,6 +100,12 @@ def test_defaults_prefer_the_top_level_then_tpc(ctx):
     assert h.default_single(ranked) == tpc.path
     assert tpc.path in h.default_trio(ranked) and ablation.path not in h.default_trio(ranked)
     assert h.default_single([ablation]) == ablation.path and h.default_single([]) is None
+    # the Probes tab prefers world models trained under its background, even with fewer env steps
+    random_wms = [dataclasses.replace(i, name=f"{i.method}_random", path=f"{i.method}_random.safetensors",
+                                      background=h.PROBE_BACKGROUND, env_steps=1) for i in infos]
+    probe_trio = h.default_trio([*ranked, *random_wms], background=h.PROBE_BACKGROUND)
+    assert sorted(probe_trio) == sorted(i.path for i in random_wms)
+    assert h.default_trio([*ranked, *random_wms]) == h.default_trio(ranked)
 
 
 def test_missing_folder_says_so_and_offers_training(tmp_path):

@@ -2,6 +2,7 @@
 
     python scripts/bench_agent.py                       # cpu preset: bf16-conv vs fp32, tpc and dreamer
     python scripts/bench_agent.py --methods tpc --precisions bf16-conv fp32 bf16 --repeats 10
+    python scripts/bench_agent.py --methods tpc --precisions bf16-conv --shapes 32x32 64x16   # batch shapes
 
 Prints seconds per update, updates/s, and each row's ratio to the first row of the same method, plus env
 steps/s of policy rollouts. Ratios hold on these noisy machines; absolute times do not.
@@ -24,9 +25,25 @@ def fake_batch(cfg, action_dim: int) -> dict[str, torch.Tensor]:
             "action": torch.rand(b, t, action_dim) * 2 - 1, "reward": torch.rand(b, t)}
 
 
-def time_update(preset: str, method: str, precision: str, repeats: int, device: str) -> tuple[float, float]:
-    """Mean seconds of (world-model update, full update) after 2 warm-up updates."""
-    cfg = make_config(preset, method, train={"precision": precision, "device": device})
+def parse_shape(text: str) -> tuple[int, int]:
+    """``"64x16"`` -> (64, 16): sequences per batch x steps per sequence."""
+    try:
+        b, t = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a batch shape is BxT, e.g. 32x32; got {text!r}") from None
+    if b < 2 or t < 2:
+        raise argparse.ArgumentTypeError(f"batch and sequence length must be >= 2, got {text!r}")
+    return b, t
+
+
+def time_update(preset: str, method: str, precision: str, repeats: int, device: str,
+                shape: tuple[int, int] | None = None) -> tuple[float, float]:
+    """Mean seconds of (world-model update, full update) after 2 warm-up updates (``shape``: batch x length,
+    default the preset's)."""
+    train = {"precision": precision, "device": device}
+    if shape is not None:
+        train.update(batch=shape[0], seq_len=shape[1])
+    cfg = make_config(preset, method, train=train)
     agent = Agent(cfg, 1)
     batch = {k: v.to(agent.device) for k, v in fake_batch(cfg, 1).items()}
     for _ in range(2):
@@ -67,19 +84,25 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", default="auto")
+    p.add_argument("--shapes", nargs="+", type=parse_shape, default=[None],
+                   help="Batch shapes BxT to time side by side (default: the preset's, per method).")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"preset {args.preset}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"cuda {torch.cuda.is_available()}")
-    print(f"{'method':10s} {'precision':10s} {'wm s':>7s} {'full s':>7s} {'upd/s':>6s} {'speed-up':>8s}")
+    print(f"{'method':10s} {'precision':10s} {'batch':>7s} {'wm s':>7s} {'full s':>7s} {'upd/s':>6s} "
+          f"{'speed-up':>8s}")
     for method in args.methods:
         base, best = None, float("inf")
         for precision in args.precisions:
-            wm, full = time_update(args.preset, method, precision, args.repeats, args.device)
-            base = base or full
-            best = min(best, full)
-            print(f"{method:10s} {precision:10s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} {base / full:7.2f}x",
-                  flush=True)
+            for shape in args.shapes:
+                wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape)
+                base = base or full
+                best = min(best, full)
+                cfg = make_config(args.preset, method)
+                b, t = shape or (cfg.train.batch, cfg.train.seq_len)
+                print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
+                      f"{base / full:7.2f}x", flush=True)
         cfg = make_config(args.preset, method)
         per_episode = cfg.train.updates_per_episode
         hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600

@@ -71,6 +71,10 @@ def test_flags_override_every_field_and_help_explains_them():
     assert "--behavior.horizon" in text and "Imagination horizon" in text
     res = _cli("--preset", "debug", "--out", "x", "--objective.scales.bogus", "1")
     assert res.returncode != 0 and "unknown keys" in res.stderr
+    res = _cli("--preset", "debug", "--out", "x", "--train.seq_len", "5")  # <= the 5 warm-up steps
+    assert res.returncode == 2 and "train.seq_len (5) must exceed objective.warmup (5)" in res.stderr
+    res = _cli("--preset", "debug", "--out", "x", "--train.batch", "1")
+    assert res.returncode == 2 and "train.batch must be >= 2" in res.stderr
 
 
 def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_path):

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from . import behavior
-from .config import Config
+from .config import Config, check_shapes
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
 from .rssm import RSSM, Latent
@@ -119,6 +119,7 @@ class Agent(nn.Module):
             raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
         if cfg.behavior.collect not in ("mode", "sample"):
             raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
+        check_shapes(cfg)
         self.wm = WorldModel(cfg, action_dim)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)

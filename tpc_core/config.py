@@ -219,6 +219,17 @@ def replace(obj: Any, **changes: Any) -> Any:
     return dataclasses.replace(obj, **out)
 
 
+def check_shapes(cfg: Config) -> None:
+    """ValueError when the batch cannot feed the objective: the contrastive terms take their negatives from
+    the other sequences of the batch, and the temporal terms skip the first ``objective.warmup`` steps."""
+    t, o = cfg.train, cfg.objective
+    if t.batch < 2:
+        raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
+    if o.name == "tpc" and t.seq_len <= o.warmup:
+        raise ValueError(f"train.seq_len ({t.seq_len}) must exceed objective.warmup ({o.warmup}): the temporal "
+                         "terms skip the first warmup steps of each sequence")
+
+
 def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Config:
     """A preset with a method applied, then ``changes`` (nested dicts) on top."""
     if preset not in PRESETS:
@@ -229,7 +240,9 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
     cfg = replace(cfg, method=method, objective=dict(METHODS[method]), **_METHOD_EXTRAS.get(method, {}))
     if method == "dreamer" and preset in _DREAMER_BATCH:
         cfg = replace(cfg, train={"batch": _DREAMER_BATCH[preset]})
-    return replace(cfg, **changes) if changes else cfg
+    cfg = replace(cfg, **changes) if changes else cfg
+    check_shapes(cfg)
+    return cfg
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

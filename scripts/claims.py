@@ -39,7 +39,8 @@ MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN 
 ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
 ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
                                                        for m in ("tpc", "spc", "dreamer"))
-               + " --background random --out assets/analysis/cartpole_random")
+               + " --background random --policy random --eval-episodes 0 --out assets/analysis/cartpole_random")
+# random actions: the world-model-only runs never trained an actor, and every model then sees the same episodes
 
 
 def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup"
@@ -92,6 +93,11 @@ def probe_claim(analysis: Path) -> tuple[str, str]:
     doc = json.loads(analysis.read_text())
     errs = {c["card"]["method"]: c["probe"]["held_out_errors"] for c in doc["checkpoints"]}
     text = "; ".join(f"{m} fg {e['foreground']:.4f} / bg {e['background']:.4f}" for m, e in errs.items())
+    if doc["checkpoints"]:  # what a probe that ignores its input gets on the same held-out frames
+        base, first = doc["checkpoints"][0]["probe"]["mean_frame_errors"], doc["checkpoints"][0]["probe"]
+        text += (f" (mean frame, no information: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
+                 f"probe MSE on {first['held_out_errors'].get('frames', '?')} held-out frames, n=1 world model "
+                 "per method)")
     if "tpc" not in errs or "dreamer" not in errs:
         return text, "n/a"
     holds = (errs["tpc"]["foreground"] < errs["tpc"]["background"]

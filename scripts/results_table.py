@@ -3,7 +3,10 @@
     python scripts/results_table.py            # rewrite the table between the markers in README.md
     python scripts/results_table.py --print    # print it only
 
-Every number comes from a card (written by the training run itself); nothing is typed in by hand.
+Every number comes from a card (written by the training run itself) or, in the "final policy" column, from
+``scripts/evaluate_checkpoints.py``'s many-episode evaluation of that very file (``assets/evaluation.json``;
+"-" when it has none); nothing is typed in by hand. World-model-only runs (trained on a shared episode set)
+have no trained actor, so their cards' returns are not shown.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from evaluate_checkpoints import RESULTS, current, load_results
 from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import CheckpointError, read_card
@@ -18,31 +22,37 @@ from tpc_core.checkpoint import CheckpointError, read_card
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def row(path: Path, name: str) -> str:
+def row(path: Path, name: str, results: dict[str, dict]) -> str:
     card = read_card(path)
-    evals = card.get("eval", [])
+    evals = [] if card.get("replay_provenance") else card.get("eval", [])
     last = evals[-1] if evals else None
     best = max(evals, key=lambda e: e["return_mean"]) if evals else None
     scales = card.get("config", {}).get("objective", {}).get("scales", {})
-    last_text = f"{last['return_mean']:.1f} ± {last['return_std']:.1f} (n={len(last['returns'])})" if last else "-"
+    last_text = f"{last['return_mean']:.1f}" if last else "-"
     best_text = f"{best['return_mean']:.1f} @ {best['env_steps'] // 1000}k" if best else "-"
+    many = current(results, path) if evals else None
+    many_text = f"{many['mean']:.1f} ± {many['std']:.1f} ({many['episodes']} ep.)" if many else "-"
+    if card.get("replay_provenance"):
+        last_text = f"world model only ({card.get('updates')} updates)"
     return (f"| `{name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
             f"{scales.get('reward', '-')} | {card.get('seed')} | {card.get('preset')} | {card.get('env_steps')} | "
-            f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} |")
+            f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} | "
+            f"{many_text} |")
 
 
-def table(folder: Path) -> str:
+def table(folder: Path, results: dict[str, dict] | None = None) -> str:
+    results = load_results(RESULTS) if results is None else results
     head = ("| checkpoint | method | task | background | lambda4 | seed | preset | env steps | wall time | "
-            "eval clips | final eval return | best eval |\n|" + "---|" * 12)
+            "eval clips | final eval (1 ep.) | best eval (1 ep.) | final policy |\n|" + "---|" * 13)
     rows = []
     for path in sorted([*folder.glob("*.safetensors"), *folder.glob("*/*.safetensors")]):
         if ".probe-" in path.name:
             continue
         try:
-            rows.append(row(path, str(path.relative_to(folder))))
+            rows.append(row(path, str(path.relative_to(folder)), results))
         except CheckpointError as e:
-            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 10)
-    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 11)
+            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 11)
+    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 12)
 
 
 def main() -> None:

@@ -54,9 +54,11 @@ def _ship(folder: Path, name: str, method: str, background: str, final: float, r
 
 
 def _write_analysis(path: Path, errors: dict[str, tuple[float, float]]) -> None:
-    """The part of ``python -m tpc_core.analyze``'s JSON that claim (c) reads: held-out probe fg/bg errors."""
+    """The part of ``python -m tpc_core.analyze``'s JSON that claim (c) reads: held-out probe fg/bg errors and
+    the mean frame's on the same frames."""
     path.write_text(json.dumps({"checkpoints": [
-        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg}}}
+        {"card": {"method": m}, "probe": {"held_out_errors": {"foreground": fg, "background": bg, "frames": 40},
+                                          "mean_frame_errors": {"foreground": 0.06, "background": 0.07}}}
         for m, (fg, bg) in errors.items()]}))
 
 
@@ -84,6 +86,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
+    assert "mean frame, no information: fg 0.0600 / bg 0.0700; probe MSE on 40 held-out frames" in rows["(c)"][0]
     d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)")]
     assert d == ["holds", "n/a"]  # standard: 75 / 150 = 0.5; video: SPC not trained
     assert cl.probe_claim(tmp_path / "missing.json") == ("not measured yet", "n/a")
@@ -123,3 +126,21 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr
+
+
+def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts, tmp_path):
+    rt, ev = scripts("results_table"), scripts("evaluate_checkpoints")
+    ckpts = tmp_path / "checkpoints"
+    _ship(ckpts, "tpc_none", "tpc", "none", 200.0)
+    _ship(ckpts, "tpc_random_wm", "tpc", "random", 900.0, provenance={"set": "x"})
+    _ship(ckpts / "ablations", "tpc_none_x", "tpc", "none", 50.0)
+    (ckpts / "tpc_none.probe-random.safetensors").write_bytes(b"a probe, not a checkpoint")
+    path = ckpts / "tpc_none.safetensors"
+    results = {ev.key_of(path): {"sha256": ev.checkpoint_hash(path), "mean": 180.0, "std": 5.0, "episodes": 10},
+               ev.key_of(ckpts / "ablations" / "tpc_none_x.safetensors"): {"sha256": "stale", "mean": 1.0,
+                                                                          "std": 0.0, "episodes": 10}}
+    rows = {line.split("|")[1].strip(" `"): line for line in rt.table(ckpts, results).splitlines()[2:]}
+    assert set(rows) == {"tpc_none.safetensors", "tpc_random_wm.safetensors", "ablations/tpc_none_x.safetensors"}
+    assert "| 200.0 | 200.0 @ 100k | 180.0 ± 5.0 (10 ep.) |" in rows["tpc_none.safetensors"]
+    assert "world model only" in rows["tpc_random_wm.safetensors"] and "900" not in rows["tpc_random_wm.safetensors"]
+    assert rows["ablations/tpc_none_x.safetensors"].endswith("| 50.0 | 50.0 @ 100k | - |")  # stale: not shown

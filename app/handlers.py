@@ -89,8 +89,8 @@ def choices(ctx: AppContext) -> list[tuple[str, str]]:
     return [(i.label, i.path) for i in ctx.catalog.checkpoints()]
 
 
-def _trio_rank(info: CheckpointInfo) -> int:
-    return TRIO.index(info.method) if info.method in TRIO else len(TRIO)
+def _trio_rank(method: str) -> int:
+    return TRIO.index(method) if method in TRIO else len(TRIO)
 
 
 def _in_subfolder(info: CheckpointInfo) -> bool:
@@ -105,23 +105,24 @@ PROBE_BACKGROUND = "random"
 def default_single(infos: list[CheckpointInfo]) -> str | None:
     """The most trained checkpoint of the top level (then of subfolders); ties go to TRIO's order (TPC first),
     then to the first listed."""
-    return min(infos, key=lambda i: (_in_subfolder(i), -i.env_steps, _trio_rank(i))).path if infos else None
+    return min(infos, key=lambda i: (_in_subfolder(i), -i.env_steps, _trio_rank(i.method))).path if infos else None
 
 
 def default_trio(infos: list[CheckpointInfo], background: str | None = None) -> list[str]:
-    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match;
-    with ``background``, checkpoints trained under it come first (the Probes tab asks for ``random``, where
-    the shipped world models show what TPC, SPC and Dreamer keep of the agent and of the background)."""
+    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match,
+    trained under the same background where one is (``background``, else the first match's): the Probes
+    tab asks for ``random``, where the shipped world models show what TPC, SPC and Dreamer keep of the agent
+    and of the background."""
     ranked = sorted(infos, key=lambda i: (background is not None and i.background != background,
-                                          _trio_rank(i), _in_subfolder(i), -i.env_steps))
+                                          _trio_rank(i.method), _in_subfolder(i), -i.env_steps))
     if not ranked:
         return []
-    task = ranked[0].task
+    task, background = ranked[0].task, background or ranked[0].background
     picked: dict[str, str] = {}
-    for info in ranked:
+    for info in sorted(ranked, key=lambda i: i.background != background):  # stable: keeps the ranking
         if info.task == task and info.method not in picked:
             picked[info.method] = info.path
-    return list(picked.values())[:3]
+    return [picked[m] for m in sorted(picked, key=_trio_rank)][:3]
 
 
 def banner(ctx: AppContext) -> tuple[str, Any]:

@@ -106,6 +106,11 @@ def test_defaults_prefer_the_top_level_then_tpc(ctx):
     probe_trio = h.default_trio([*ranked, *random_wms], background=h.PROBE_BACKGROUND)
     assert sorted(probe_trio) == sorted(i.path for i in random_wms)
     assert h.default_trio([*ranked, *random_wms]) == h.default_trio(ranked)
+    # without a background, the trio keeps the first pick's where it can (no mixed-background comparison)
+    mixed = [tpc, *(w for w in random_wms if w.method != "tpc"), *(i for i in others if i.method == "dreamer")]
+    trio = h.default_trio(mixed)
+    assert trio[0] == tpc.path and any("dreamer" in p and "random" not in p for p in trio)
+    assert any(p.startswith("spc_random") for p in trio)  # SPC only has a random one: the fallback
 
 
 def test_missing_folder_says_so_and_offers_training(tmp_path):

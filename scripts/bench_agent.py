@@ -94,16 +94,15 @@ def main() -> None:
           f"{'speed-up':>8s}")
     for method in args.methods:
         base, best = None, float("inf")
+        cfg = make_config(args.preset, method)
         for precision in args.precisions:
             for shape in args.shapes:
                 wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape)
                 base = base or full
                 best = min(best, full)
-                cfg = make_config(args.preset, method)
                 b, t = shape or (cfg.train.batch, cfg.train.seq_len)
                 print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
                       f"{base / full:7.2f}x", flush=True)
-        cfg = make_config(args.preset, method)
         per_episode = cfg.train.updates_per_episode
         hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "

@@ -94,7 +94,8 @@ def probe_claim(analysis: Path) -> tuple[str, str]:
     errs = {c["card"]["method"]: c["probe"]["held_out_errors"] for c in doc["checkpoints"]}
     text = "; ".join(f"{m} fg {e['foreground']:.4f} / bg {e['background']:.4f}" for m, e in errs.items())
     if doc["checkpoints"]:  # what a probe that ignores its input gets on the same held-out frames
-        base, first = doc["checkpoints"][0]["probe"]["mean_frame_errors"], doc["checkpoints"][0]["probe"]
+        first = doc["checkpoints"][0]["probe"]
+        base = first["mean_frame_errors"]
         text += (f" (mean frame, no information: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
                  f"probe MSE on {first['held_out_errors'].get('frames', '?')} held-out frames, n=1 world model "
                  "per method)")

@@ -24,16 +24,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def row(path: Path, name: str, results: dict[str, dict]) -> str:
     card = read_card(path)
-    evals = [] if card.get("replay_provenance") else card.get("eval", [])
+    wm_only = bool(card.get("replay_provenance"))  # no trained actor: its returns mean nothing
+    evals = [] if wm_only else card.get("eval", [])
     last = evals[-1] if evals else None
     best = max(evals, key=lambda e: e["return_mean"]) if evals else None
     scales = card.get("config", {}).get("objective", {}).get("scales", {})
-    last_text = f"{last['return_mean']:.1f}" if last else "-"
+    last_text = (f"world model only ({card.get('updates')} updates)" if wm_only
+                 else f"{last['return_mean']:.1f}" if last else "-")
     best_text = f"{best['return_mean']:.1f} @ {best['env_steps'] // 1000}k" if best else "-"
     many = current(results, path) if evals else None
     many_text = f"{many['mean']:.1f} ± {many['std']:.1f} ({many['episodes']} ep.)" if many else "-"
-    if card.get("replay_provenance"):
-        last_text = f"world model only ({card.get('updates')} updates)"
     return (f"| `{name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
             f"{scales.get('reward', '-')} | {card.get('seed')} | {card.get('preset')} | {card.get('env_steps')} | "
             f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} | "

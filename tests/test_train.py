@@ -36,8 +36,10 @@ def test_debug_preset_trains_through_cli_and_reloads(tmp_path):
     assert card["env_steps"] == 120 and card["seed"] == 3 and card["preset"] == "debug"
     assert card["eval"] and np.isfinite(card["eval"][-1]["return_mean"])
     assert card["updates"] == agent.updates > 0
+    assert 0.1 < card["peak_rss_gib"] < 24  # a real process's peak memory, in GiB
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert any("term/tpc" in x for x in lines) and any("eval/return" in x for x in lines)
+    assert lines[-1]["sys/peak_rss_gib"] == pytest.approx(card["peak_rss_gib"], abs=0.01)
     action, _, _ = agent.act(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))
     assert action.shape == (1, agent.action_dim)
 

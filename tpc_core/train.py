@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import shlex
 import sys
 import time
@@ -47,6 +48,12 @@ def evaluate(agent: Agent, cfg: Config, episodes: int, seed: int, split: str | N
     from .analysis.evaluation import evaluate_returns
 
     return evaluate_returns(agent, cfg.env, episodes, split=split or eval_split(cfg), seed=seed).returns.tolist()
+
+
+def peak_rss_gib() -> float:
+    """This process's peak resident memory so far (``getrusage`` max RSS), in GiB."""
+    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return kib / 2**20
 
 
 def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
@@ -165,6 +172,9 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
                     counters["next_eval"] += t.eval_every
             counters["wall_time"] = time.time() - started
             counters["skipped_updates"] = agent.skipped_updates
+            # the peak over every (re)start of the run: each process starts its own count
+            counters["peak_rss_gib"] = max(counters.get("peak_rss_gib", 0.0), peak_rss_gib())
+            metrics["sys/peak_rss_gib"] = counters["peak_rss_gib"]
             logger.log(counters["env_steps"], metrics)
             if counters["episodes"] % t.checkpoint_every == 0 or counters["env_steps"] >= t.steps:
                 _write(ckpt, agent, card, counters, rng)
@@ -184,6 +194,7 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
 def _card(card: dict[str, Any], counters: dict[str, Any]) -> dict[str, Any]:
     return {**card, "env_steps": counters["env_steps"], "updates": counters["updates"],
             "wall_time_s": round(counters["wall_time"], 1), "skipped_updates": counters.get("skipped_updates", 0),
+            **({"peak_rss_gib": round(counters["peak_rss_gib"], 2)} if "peak_rss_gib" in counters else {}),
             "library_versions": checkpoint.library_versions()}
 
 

@@ -205,3 +205,23 @@ def test_video_dir_warns_about_unreadable_files(tmp_path: Path) -> None:
 def test_backgrounds_registry_is_complete() -> None:
     assert set(BACKGROUNDS) == {"none", "video", "random", "motion"}
     assert len(TASKS) == 7 and TASKS["cup_catch"] == ("ball_in_cup", "catch")
+
+
+def test_proprio_is_the_task_observation_of_a_stored_state() -> None:
+    with make_env("cartpole_swingup", "none", seed=3, **FAST) as env:
+        rollout(env, actions_for(env, 6))
+        state = env.physics_state()
+        direct = {k: np.asarray(v).reshape(-1) for k, v in env._dm.task.get_observation(env.physics).items()}
+        got = env.proprio(state)
+        assert list(got) == ["position", "velocity"] and got["position"].shape == (3,)
+        for key in direct:
+            np.testing.assert_allclose(got[key], direct[key])
+        angle = np.arctan2(got["position"][2], got["position"][1])  # cos and sin of the pole's hinge
+        assert np.isclose(np.cos(angle - env.physics.named.data.qpos["hinge_1"]), 1.0)
+        before = env.physics_state()
+        after_step = env.step(np.ones(env.action_dim))  # the episode goes on untouched
+        assert not np.allclose(env.proprio(env.physics_state())["position"], got["position"])
+        np.testing.assert_allclose(env.proprio(before)["velocity"], got["velocity"])
+        assert after_step.obs.shape == env.obs_shape
+        with pytest.raises(ValueError, match="state has shape"):
+            env.proprio(state[:-1])

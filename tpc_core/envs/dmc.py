@@ -102,6 +102,7 @@ class PixelEnv:
                                        background_geoms=floors, shadows=shadows)
         self.source: BackgroundSource = make_background(background, image_size, split, video_dir)
         self._scratch = mujoco.MjData(model)
+        self._proprio_physics = None  # a physics copy for proprio(), made on first use
         self._alt_sources: dict[str, BackgroundSource] = {}
         self._t = -1  # agent steps taken in this episode; -1 = needs reset
         self._env_steps = 0
@@ -144,6 +145,21 @@ class PixelEnv:
         state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC), np.float64)
         mujoco.mj_getState(model, data, state, STATE_SPEC)
         return state
+
+    def proprio(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """The task's own state observation (dm_control's proprioceptive ``get_observation``: e.g. cartpole's
+        ``position`` = cart x, cos and sin of the pole angle, and ``velocity``) of a stored ``physics_state()``,
+        computed on a scratch copy of the physics: the running episode is untouched."""
+        model = self.physics.model.ptr
+        state = np.asarray(state, np.float64)
+        if state.shape != (mujoco.mj_stateSize(model, STATE_SPEC),):
+            raise ValueError(f"state has shape {state.shape}; expected ({mujoco.mj_stateSize(model, STATE_SPEC)},)")
+        if self._proprio_physics is None:
+            self._proprio_physics = self.physics.copy(share_model=True)
+        scratch = self._proprio_physics
+        mujoco.mj_setState(model, scratch.data.ptr, state, STATE_SPEC)
+        mujoco.mj_forward(model, scratch.data.ptr)
+        return {k: np.asarray(v, np.float64).reshape(-1) for k, v in self._dm.task.get_observation(scratch).items()}
 
     def render_state(self, state: np.ndarray, background: str | BackgroundSource | None = None,
                      t: int = 0) -> Frame:

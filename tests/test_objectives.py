@@ -56,6 +56,28 @@ def test_gaussian_nce_against_loops():
                                _direct_nce(s.code, s.prior_mean, s.prior_std))
 
 
+def test_batch_negatives_score_every_sequence_and_step():
+    """objective.negatives = batch: eq. 4's bound over K = T*B candidates (all sequences at all steps)."""
+    out = _case()
+    s = out.states
+
+    def flat(x):
+        return x.reshape(1, T * B, D)
+
+    want = _direct_nce(flat(s.code), flat(s.prior_mean), flat(s.prior_std))
+    got = gaussian_nce(s.code, s.prior_mean, s.prior_std, negatives="batch")
+    assert got.shape == (T, B)
+    torch.testing.assert_close(got.mean(), want)
+    # a scalar std (the spc critic) and the tpc() wiring both honour the option
+    terms = tpc(out, ObjectiveConfig(target_noise=0.0, warmup=0, negatives="batch"))
+    torch.testing.assert_close(terms["tpc"], want)
+    torch.testing.assert_close(terms["spc"], _direct_nce(flat(s.code), flat(s.code), torch.full((1, T * B, D), 0.2)))
+    with pytest.raises(ValueError, match="negatives"):
+        gaussian_nce(s.code, s.prior_mean, s.prior_std, negatives="all")
+    with pytest.raises(ValueError, match="objective.negatives"):
+        make_config("debug", "tpc", objective={"negatives": "all"})
+
+
 def test_tpc_terms_against_direct_computation():
     out = _case()
     s, w = out.states, 2

@@ -69,6 +69,9 @@ class ObjectiveConfig:
     reward_grad_to_encoder: bool = _f(True, "False: the reward head learns on detached codes (separate reward).")
     target_noise: float = _f(0.2, "Std of the fixed noise added to target codes in the InfoNCE terms.")
     spc_std: float = _f(0.2, "Std of the fixed-variance Gaussian critic of static predictive coding.")
+    negatives: str = _f("step", "InfoNCE candidates of the tpc and spc terms: step (paper eq. 4: the other "
+                                "sequences at the same step, K = B) | batch (not in the paper: every sequence "
+                                "and step of the batch, K = B*T).")
     warmup: int = _f(5, "Leading time steps of each sequence left out of the temporal terms.")
     free_nats: float = _f(3.0, "Free nats of the KL term (dreamer, cvrl).")
     center_norm: float = _f(0.0, "Authors' code only: coefficient of -||mean s||^2 (their value 0.01).")
@@ -219,10 +222,16 @@ def replace(obj: Any, **changes: Any) -> Any:
     return dataclasses.replace(obj, **out)
 
 
+#: InfoNCE candidate sets (``objective.negatives``; see :func:`tpc_core.objectives.gaussian_nce`).
+NEGATIVES = ("step", "batch")
+
+
 def check_shapes(cfg: Config) -> None:
     """ValueError when the batch cannot feed the objective: the contrastive terms take their negatives from
     the other sequences of the batch, and the temporal terms skip the first ``objective.warmup`` steps."""
     t, o = cfg.train, cfg.objective
+    if o.negatives not in NEGATIVES:
+        raise ValueError(f"objective.negatives must be one of {NEGATIVES}, got {o.negatives!r}")
     if t.batch < 2:
         raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
     if o.name == "tpc" and t.seq_len <= o.warmup:

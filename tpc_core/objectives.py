@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch.distributions import Normal, kl_divergence
 
-from .config import ObjectiveConfig
+from .config import NEGATIVES, ObjectiveConfig
 from .rssm import Latent
 
 LOG_2PI = math.log(2 * math.pi)
@@ -51,12 +51,31 @@ def info_nce(scores: torch.Tensor) -> torch.Tensor:
     return torch.diagonal(scores, dim1=-2, dim2=-1) - (torch.logsumexp(scores, -1) - math.log(k))
 
 
-def gaussian_nce(target: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float) -> torch.Tensor:
+def gaussian_score_matrix(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """``log N(x[..., i, :]; mean[..., j, :], std[..., j, :])`` for every pair ``(i, j)``: ``(..., N, D) ->
+    (..., N, N)``, by expanding the square into matmuls (no ``(N, N, D)`` intermediate)."""
+    precision = std.pow(-2)
+    quad = (x * x) @ precision.transpose(-1, -2) - 2 * x @ (mean * precision).transpose(-1, -2)
+    const = (mean * mean * precision).sum(-1) + 2 * torch.log(std).sum(-1) + mean.shape[-1] * LOG_2PI
+    return -0.5 * (quad + const[..., None, :])
+
+
+def gaussian_nce(target: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float,
+                 negatives: str = "step") -> torch.Tensor:
     """InfoNCE with a Gaussian critic: ``score[t, i, j] = log N(target[t, i]; mean[t, j], std[t, j])``.
 
-    The candidates of row ``i`` are the other sequences of the batch at the same step. ``(T, B, D) -> (T, B)``.
+    ``negatives="step"`` (paper eq. 4): the candidates of row ``i`` are the other sequences of the batch at the
+    same step, K = B. ``"batch"`` (not in the paper): every sequence at every step, K = T*B, so that a small
+    batch still gives a hard contrastive task. ``(T, B, D) -> (T, B)``.
     """
+    if negatives not in NEGATIVES:
+        raise ValueError(f"negatives must be one of {NEGATIVES}, got {negatives!r}")
     std = torch.as_tensor(std, dtype=target.dtype, device=target.device).expand_as(mean)
+    if negatives == "batch":
+        t, b, d = target.shape
+        flat = info_nce(gaussian_score_matrix(target.reshape(t * b, d), mean.reshape(t * b, d),
+                                              std.reshape(t * b, d)))
+        return flat.reshape(t, b)
     scores = gaussian_log_prob(target[:, :, None], mean[:, None], std[:, None])  # (T, B, B)
     return info_nce(scores)
 
@@ -76,11 +95,11 @@ def tpc(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     code, prior_mean, prior_std = s.code[w:], s.prior_mean[w:], s.prior_std[w:]
     terms = {
         # eq. 4 with exp f = F(s_t | s_<t, a_<t): negatives are the other sequences' priors at step t.
-        "tpc": gaussian_nce(_noisy(code, cfg.target_noise), prior_mean, prior_std).mean(),
+        "tpc": gaussian_nce(_noisy(code, cfg.target_noise), prior_mean, prior_std, cfg.negatives).mean(),
         # consistency (eq. 5): log F(E(o_t) | E(o_<t), a_<t) of the clean code.
         "consistency": gaussian_log_prob(code, prior_mean, prior_std).mean(),
         # static predictive coding (section 3.3): fixed-std critic around the codes, against map collapse.
-        "spc": gaussian_nce(_noisy(s.code, cfg.target_noise), s.code, cfg.spc_std).mean(),
+        "spc": gaussian_nce(_noisy(s.code, cfg.target_noise), s.code, cfg.spc_std, cfg.negatives).mean(),
         "reward": _reward(out),
     }
     if cfg.center_norm:  # authors' code only: -|| mean_{b,t} s ||^2

@@ -45,8 +45,8 @@ def state_targets(env_cfg: EnvConfig, physics: np.ndarray) -> StateTargets:
 
 class StateProbe:
     """A regression from latent features ``(..., F)`` to state observations ``(..., D)``, fitted on
-    standardised data: ``linear`` = closed-form ridge (the bias unshrunk), ``mlp`` = 2 x 256 ELU fitted by
-    full-batch Adam. Build it with :func:`fit_state_probe`."""
+    centred features (one scale for all) and standardised targets: ``linear`` = closed-form ridge (the bias
+    unshrunk), ``mlp`` = 2 x 256 ELU fitted by full-batch Adam. Build it with :func:`fit_state_probe`."""
 
     def __init__(self, kind: str, x_mean: np.ndarray, x_std: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray,
                  weights: np.ndarray | None = None, net: torch.nn.Module | None = None) -> None:
@@ -64,8 +64,9 @@ class StateProbe:
         return (y * self.y_std + self.y_mean).reshape(*lead, -1)
 
 
-def _moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    std = x.std(0)
+def _moments(x: np.ndarray, per_dim: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and scale per column; ``per_dim=False`` gives every column one scale (the root mean variance)."""
+    std = x.std(0) if per_dim else np.full(x.shape[1], np.sqrt(x.var(0).mean()))
     return x.mean(0), np.where(std > 1e-8, std, 1.0)
 
 
@@ -78,7 +79,10 @@ def fit_state_probe(features: np.ndarray, targets: np.ndarray, kind: str = "line
         raise ValueError(f"features {features.shape} and targets {targets.shape} differ in their leading shape")
     x = features.reshape(-1, features.shape[-1]).astype(np.float64)
     y = targets.reshape(-1, targets.shape[-1]).astype(np.float64)
-    (x_mean, x_std), (y_mean, y_std) = _moments(x), _moments(y)
+    # features keep their geometry (one scale for all): a per-dim scale would blow up near-constant code
+    # dimensions (a TPC code of cartpole has ~3 live dimensions of 30), so that states off that thin manifold,
+    # e.g. imagined ones, would read as far out of distribution although the heads barely notice them
+    (x_mean, x_std), (y_mean, y_std) = _moments(x, per_dim=False), _moments(y)
     xs, ys = (x - x_mean) / x_std, (y - y_mean) / y_std
     if kind == "linear":
         xb = np.concatenate([xs, np.ones((len(xs), 1))], 1)

@@ -69,7 +69,8 @@ def _stat(runs: list[tuple[float, int]] | None) -> str:
     if not runs:
         return "not trained yet"
     values, episodes = [r for r, _ in runs], sorted({e for _, e in runs})
-    return (f"{_mean(runs):.1f} +- {np.std(values):.1f} (n={len(values)}, "
+    spread = f" +- {np.std(values):.1f}" if len(values) > 1 else ""  # a std over one seed says nothing
+    return (f"{_mean(runs):.1f}{spread} (n={len(values)}, "
             f"{'/'.join(map(str, episodes))} episode{'s' if episodes != [1] else ''} each)")
 
 

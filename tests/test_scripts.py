@@ -82,7 +82,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
                                        ("spc", "none"): [(75.0, 1)], ("tpc", "video"): [(130.0, 1)],
                                        ("dreamer", "video"): [(120.0, 1)]}
     rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)}
-    assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 +- 0.0 (n=1, 1 episode each); "
+    assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 (n=1, 1 episode each); "
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
@@ -100,7 +100,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     dreamer = ckpts / "dreamer_none.safetensors"
     results = {ev.key_of(dreamer): {"sha256": ev.checkpoint_hash(dreamer), "mean": 100.0, "episodes": 10}}
     a = next(r for r in cl.claims(ckpts, analysis, results=results) if r[0].startswith("(a)"))
-    assert "dreamer 100.0 +- 0.0 (n=1, 10 episodes each); ratio 1.50" in a[1] and a[2] == "does not hold"
+    assert "dreamer 100.0 (n=1, 10 episodes each); ratio 1.50" in a[1] and a[2] == "does not hold"
     results[ev.key_of(dreamer)]["sha256"] = "0" * 64
     assert cl.final_returns(ckpts, results)[("dreamer", "none")] == [(160.0, 1)]
 

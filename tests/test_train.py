@@ -112,3 +112,17 @@ def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_p
     assert bad.returncode == 2 and "--jobs" in bad.stderr
     bad = subprocess.run([*cmd[:2], "--threads", "0"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--threads" in bad.stderr
+
+
+def test_a_run_started_before_a_new_config_field_still_resumes():
+    """A stored config without a field added later counts as that field's default; another value does not."""
+    from tpc_core.config import to_dict
+    from tpc_core.train import _same_run
+
+    wanted = to_dict(make_config("debug", "tpc"))
+    old = json.loads(json.dumps(wanted))
+    del old["objective"]["negatives"]  # a run from before the option existed
+    assert _same_run(old, wanted)
+    other = to_dict(make_config("debug", "tpc", objective={"negatives": "batch"}))
+    assert not _same_run(old, other)
+    assert _same_run({**old, "train": {**old["train"], "steps": 999}}, wanted)  # only steps changed

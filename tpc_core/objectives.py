@@ -94,7 +94,8 @@ def tpc(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     s, w = out.states, cfg.warmup
     code, prior_mean, prior_std = s.code[w:], s.prior_mean[w:], s.prior_std[w:]
     terms = {
-        # eq. 4 with exp f = F(s_t | s_<t, a_<t): negatives are the other sequences' priors at step t.
+        # eq. 4 with exp f = F(s_t | s_<t, a_<t): negatives are the other sequences' priors at step t
+        # (cfg.negatives = "batch", not in the paper: the priors of every sequence at every step).
         "tpc": gaussian_nce(_noisy(code, cfg.target_noise), prior_mean, prior_std, cfg.negatives).mean(),
         # consistency (eq. 5): log F(E(o_t) | E(o_<t), a_<t) of the clean code.
         "consistency": gaussian_log_prob(code, prior_mean, prior_std).mean(),

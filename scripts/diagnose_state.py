@@ -26,6 +26,13 @@ from tpc_core.analysis.state_probe import PROBE_KINDS, fit_state_probe, r2_score
 from tpc_core.checkpoint import load_agent
 
 
+def live_directions(code: np.ndarray, share: float = 0.99) -> int:
+    """How many principal directions of the codes ``(..., C)`` hold ``share`` of their variance."""
+    flat = code.reshape(-1, code.shape[-1]).astype(np.float64)
+    var = np.linalg.eigvalsh(np.cov(flat.T))[::-1]
+    return int(np.searchsorted(np.cumsum(var) / var.sum(), share) + 1)
+
+
 def imagined_r2(agent, path, latents, rollout, targets, fit, held, cut, args) -> dict:
     """Open loop from the posterior at strided steps, ``--horizon`` steps with the recorded actions: per
     imagined step j, a state probe is fitted on the imagined ``[s, h]`` of the fit episodes' windows and scored
@@ -101,6 +108,11 @@ def main() -> None:
     for path, agent in agents.items():
         latents = filter_frames(agent, rollout.frames, rollout.actions)
         feats = latents.features(args.latent)
+        share = live_directions(latents.code[:, cut])
+        print(f"{Path(path).name[:48]:48s} code s_t: {share} of {latents.code.shape[-1]} principal directions "
+              f"hold 99% of its variance")
+        results.append({"checkpoint": str(path), "method": agent.cfg.method, "code_directions_99": share,
+                        "code_dims": int(latents.code.shape[-1])})
         for kind in args.kinds:
             r2 = state_probe_r2(feats[:, cut], targets.values[:, cut], fit, held, kind=kind, seed=args.seed)
             print(f"{Path(path).name[:48]:48s} {kind:6s} " + " ".join(f"{v:12.3f}" for v in r2))

@@ -144,3 +144,13 @@ def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts,
     assert "| 200.0 | 200.0 @ 100k | 180.0 ± 5.0 (10 ep.) |" in rows["tpc_none.safetensors"]
     assert "world model only" in rows["tpc_random_wm.safetensors"] and "900" not in rows["tpc_random_wm.safetensors"]
     assert rows["ablations/tpc_none_x.safetensors"].endswith("| 50.0 | 50.0 @ 100k | - |")  # stale: not shown
+
+
+def test_diagnose_state_counts_live_code_directions(scripts):
+    import numpy as np
+
+    ds = scripts("diagnose_state")
+    rng = np.random.default_rng(0)
+    live = rng.normal(size=(4, 50, 3)) @ rng.normal(size=(3, 10))  # 3 directions embedded in 10 dims
+    assert ds.live_directions(live + 1e-4 * rng.normal(size=live.shape)) == 3
+    assert ds.live_directions(rng.normal(size=(4, 50, 10))) >= 9

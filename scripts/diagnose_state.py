@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from tpc_core.analysis.imagination import open_loop, window_starts
+from tpc_core.analysis.latents import fit_pca
 from tpc_core.analysis.rollouts import collect_rollouts, filter_frames
 from tpc_core.analysis.state_probe import PROBE_KINDS, fit_state_probe, r2_scores, state_probe_r2, state_targets
 from tpc_core.checkpoint import load_agent
@@ -28,9 +29,8 @@ from tpc_core.checkpoint import load_agent
 
 def live_directions(code: np.ndarray, share: float = 0.99) -> int:
     """How many principal directions of the codes ``(..., C)`` hold ``share`` of their variance."""
-    flat = code.reshape(-1, code.shape[-1]).astype(np.float64)
-    var = np.linalg.eigvalsh(np.cov(flat.T))[::-1]
-    return int(np.searchsorted(np.cumsum(var) / var.sum(), share) + 1)
+    ratio = fit_pca(code, n_components=code.shape[-1]).explained_variance_ratio.astype(np.float64)
+    return int(np.searchsorted(np.cumsum(ratio) / ratio.sum(), share) + 1)
 
 
 def imagined_r2(agent, path, latents, rollout, targets, fit, held, cut, args) -> dict:

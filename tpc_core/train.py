@@ -60,7 +60,7 @@ def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
     """Whether a stored run's config matches the wanted one but for steps, device and threads. The stored one
     is rebuilt first, so that a field added since the run was started counts as its default (new fields
     default to the behaviour before them)."""
-    a, b = to_dict(from_dict(json.loads(json.dumps(stored)))), json.loads(json.dumps(wanted))
+    a, b = (json.loads(json.dumps(d)) for d in (to_dict(from_dict(stored)), wanted))  # both as JSON types
     for d in (a, b):
         for key in ("steps", "device", "threads"):
             d["train"].pop(key)

@@ -146,14 +146,20 @@ class PixelEnv:
         mujoco.mj_getState(model, data, state, STATE_SPEC)
         return state
 
+    def _checked_state(self, state: np.ndarray) -> np.ndarray:
+        """``state`` as float64, ValueError unless it is one ``physics_state()`` of this model."""
+        state = np.asarray(state, np.float64)
+        size = mujoco.mj_stateSize(self.physics.model.ptr, STATE_SPEC)
+        if state.shape != (size,):
+            raise ValueError(f"state has shape {state.shape}; expected ({size},)")
+        return state
+
     def proprio(self, state: np.ndarray) -> dict[str, np.ndarray]:
         """The task's own state observation (dm_control's proprioceptive ``get_observation``: e.g. cartpole's
         ``position`` = cart x, cos and sin of the pole angle, and ``velocity``) of a stored ``physics_state()``,
         computed on a scratch copy of the physics: the running episode is untouched."""
         model = self.physics.model.ptr
-        state = np.asarray(state, np.float64)
-        if state.shape != (mujoco.mj_stateSize(model, STATE_SPEC),):
-            raise ValueError(f"state has shape {state.shape}; expected ({mujoco.mj_stateSize(model, STATE_SPEC)},)")
+        state = self._checked_state(state)
         if self._proprio_physics is None:
             self._proprio_physics = self.physics.copy(share_model=True)
         scratch = self._proprio_physics
@@ -172,9 +178,7 @@ class PixelEnv:
         (it survives later resets). Foreground pixels equal the 'none' render.
         """
         model = self.physics.model.ptr
-        state = np.asarray(state, np.float64)
-        if state.shape != (mujoco.mj_stateSize(model, STATE_SPEC),):
-            raise ValueError(f"state has shape {state.shape}; expected ({mujoco.mj_stateSize(model, STATE_SPEC)},)")
+        state = self._checked_state(state)
         mujoco.mj_setState(model, self._scratch, state, STATE_SPEC)
         mujoco.mj_forward(model, self._scratch)
         return self._frame(self._scratch, self._resolve(background), t)

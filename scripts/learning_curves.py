@@ -18,6 +18,7 @@ import numpy as np
 from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import read_card
+from tpc_core.config import setting
 
 
 def card_of(path: Path) -> dict:
@@ -38,9 +39,19 @@ def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict
     return out
 
 
+def one_setting(cards: dict[str, dict]) -> bool:
+    """Whether the runs differ only in their seed (cards without a config, e.g. hand-made ones, count as one
+    setting), so that a mean over them is a mean over seeds."""
+    settings = [setting(c["config"], ("steps", "device", "threads", "seed")) if "config" in c else None
+                for c in cards.values()]
+    return all(s == settings[0] for s in settings)
+
+
 def table(cards: dict[str, dict]) -> str:
+    """Evaluation return per env step, one column per run; a mean +- std column when the runs are seeds of one
+    setting (a mean over different settings would mean nothing)."""
     steps = sorted({e["env_steps"] for c in cards.values() for e in c.get("eval", [])})
-    many = len(cards) > 1
+    many = len(cards) > 1 and one_setting(cards)
     head = ("| env steps | " + " | ".join(cards) + (" | mean +- std" if many else "") + " |\n|"
             + "---|" * (len(cards) + 1 + many))
     rows = []

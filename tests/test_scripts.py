@@ -34,6 +34,24 @@ def test_learning_curves_table_counts_runs_reaching_the_target(scripts):
     assert "1 of 2 runs reach a final eval return >= 250" in lc.summary(cards, 250.0)
 
 
+
+def test_learning_curves_averages_only_seeds_of_one_setting(scripts):
+    lc = scripts("learning_curves")
+    from tpc_core.config import make_config, replace, to_dict
+
+    base = make_config("debug")
+
+    def card(cfg, returns):
+        return {"method": "tpc", "seed": cfg.train.seed, "wall_time_s": 60.0, "config": to_dict(cfg),
+                "eval": [{"env_steps": 10_000, "return_mean": r} for r in returns]}
+
+    seeds = {"s0": card(base, [100.0]), "s1": card(replace(base, train={"seed": 1}), [200.0])}
+    assert "| 10k | 100.0 | 200.0 | 150.0 +- 50.0 |" in lc.table(seeds)
+    other = replace(base, objective={"negatives": "batch"})
+    mixed = {"s0": card(base, [100.0]), "batch": card(other, [200.0])}
+    text = lc.table(mixed)
+    assert "mean" not in text and "| 10k | 100.0 | 200.0 |" in text
+
 def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
     rb = scripts("readme_blocks")
     readme = tmp_path / "README.md"

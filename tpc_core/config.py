@@ -10,6 +10,7 @@ written back into the config.
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -274,3 +275,13 @@ def from_dict(data: dict[str, Any]) -> Config:
         return cls(**kwargs)
 
     return build(Config, data)
+
+
+def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", "threads")) -> dict[str, Any]:
+    """A stored config as JSON types, rebuilt (a field added since it was written counts as its default, the
+    behaviour before the field) and without the ``train`` fields named in ``ignore``: two runs with equal
+    settings differ only in those (add ``"seed"`` to compare seeds of one setting)."""
+    out = json.loads(json.dumps(to_dict(from_dict(data))))
+    for key in ignore:
+        out["train"].pop(key)
+    return out

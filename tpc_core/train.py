@@ -23,7 +23,7 @@ import torch
 from . import checkpoint
 from .agent import Agent
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
-from .config import METHODS, PRESETS, Config, from_dict, make_config, to_dict
+from .config import METHODS, PRESETS, Config, make_config, setting, to_dict
 from .replay import Replay
 from .rollout import env_from_config, run_episode
 
@@ -57,14 +57,9 @@ def peak_rss_gib() -> float:
 
 
 def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
-    """Whether a stored run's config matches the wanted one but for steps, device and threads. The stored one
-    is rebuilt first, so that a field added since the run was started counts as its default (new fields
-    default to the behaviour before them)."""
-    a, b = (json.loads(json.dumps(d)) for d in (to_dict(from_dict(stored)), wanted))  # both as JSON types
-    for d in (a, b):
-        for key in ("steps", "device", "threads"):
-            d["train"].pop(key)
-    return a == b
+    """Whether a stored run's config matches the wanted one but for steps, device and threads (fields added
+    since the run was started count as their defaults; :func:`~tpc_core.config.setting`)."""
+    return setting(stored) == setting(wanted)
 
 
 class Logger:

@@ -70,22 +70,30 @@ def latent_figure(study: LatentStudy, color: str = "time") -> go.Figure:
 
 
 def reward_figure(infos: Sequence[CheckpointInfo], selected: float | None = None) -> go.Figure:
-    """Last evaluation return against the reward weight, one series per method and task."""
+    """Last evaluation return against the reward weight: one series per method, task and background (a weight
+    is only comparable on one background), a marker per checkpoint and, where a series has several weights, a
+    line through the mean return at each weight."""
     fig = go.Figure()
-    groups: dict[tuple[str, str], list[CheckpointInfo]] = {}
+    groups: dict[tuple[str, str, str], list[CheckpointInfo]] = {}
     for info in infos:
-        if info.last_return is not None and math.isfinite(info.reward_scale):
-            groups.setdefault((info.method, info.task), []).append(info)
-    for (method, task), items in sorted(groups.items()):
+        if info.last_return is not None and math.isfinite(info.reward_scale) and info.reward_scale > 0:
+            groups.setdefault((info.method, info.task, info.background), []).append(info)
+    for (method, task, background), items in sorted(groups.items()):
         items.sort(key=lambda i: i.reward_scale)
+        color = METHOD_COLORS.get(method)
+        name = f"{method} · {task} · bg {background}"
         fig.add_trace(go.Scatter(x=[i.reward_scale for i in items], y=[i.last_return for i in items],
-                                 mode="lines+markers", name=f"{method} · {task}",
-                                 marker=dict(size=9, color=METHOD_COLORS.get(method)),
+                                 mode="markers", name=name, legendgroup=name, marker=dict(size=9, color=color),
                                  text=[i.name for i in items]))
+        scales = sorted({i.reward_scale for i in items})
+        if len(scales) > 1:
+            means = [float(np.mean([i.last_return for i in items if i.reward_scale == s])) for s in scales]
+            fig.add_trace(go.Scatter(x=scales, y=means, mode="lines", name=f"{name} (mean)", legendgroup=name,
+                                     showlegend=False, line=dict(color=color)))
     if selected is not None:
         fig.add_vline(x=selected, line=dict(dash="dot", color="gray"))
-    fig.update_layout(title="last evaluation return vs reward weight λ4", xaxis_title="λ4 (objective.scales.reward)",
-                      yaxis_title="return")
+    fig.update_layout(title="last evaluation return vs reward weight λ4", yaxis_title="return",
+                      xaxis=dict(title="λ4 (objective.scales.reward)", type="log"))
     if not groups:
         fig.add_annotation(text="no evaluated checkpoints yet", showarrow=False, x=0.5, y=0.5, xref="paper",
                            yref="paper")

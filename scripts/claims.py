@@ -5,7 +5,8 @@
 
 (a) standard background: TPC's return within 20% of Dreamer's at the same budget;
 (b) natural video: TPC's return above Dreamer's by a clear margin (at least 20% higher, evaluated on the
-    test clips);
+    test clips), with TPC's reward weight lambda4 = 1 (Dreamer's) and with the paper's lambda4 = 1000 for
+    cartpole in that setting (``PAPER_VIDEO_REWARD``);
 (c) random background: TPC's probe reconstructs the agent better than the background (foreground error below
     background error) and Dreamer's shows the opposite, from ``python -m tpc_core.analyze`` on the three
     random-background world models (its ``analysis.json``);
@@ -16,9 +17,9 @@
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
 (``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
 averaged over seeds (n = seeds); runs are the cards of
-``checkpoints/*.safetensors`` and ``checkpoints/seeds/*.safetensors`` with lambda4 = 1 that interacted with
-the environment (not the world-model-only runs, not ``ablations/``). Every number comes from a card or
-the analysis JSON; the thresholds are the constants below.
+``checkpoints/*.safetensors`` and ``checkpoints/seeds/*.safetensors`` with lambda4 = 1 (or 1000 for the
+second row of (b)) that interacted with the environment (not the world-model-only runs, not ``ablations/``).
+Every number comes from a card or the analysis JSON; the thresholds are the constants below.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from tpc_core.checkpoint import CheckpointError, read_card
 ROOT = Path(__file__).resolve().parent.parent
 WITHIN = 0.2  # (a): |TPC / Dreamer - 1| <= WITHIN
 MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN and TPC learns
+PAPER_VIDEO_REWARD = 1000.0  # the paper's lambda4 for cartpole swingup on natural backgrounds (appendix)
 ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
 ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
                                                        for m in ("tpc", "spc", "dreamer"))
@@ -43,11 +45,11 @@ ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpo
 # random actions: the world-model-only runs never trained an actor, and every model then sees the same episodes
 
 
-def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup"
-                  ) -> dict[tuple[str, str], list[tuple[float, int]]]:
-    """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder``: the
-    many-episode evaluation of ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very
-    file, else the card's final (one-episode) evaluation."""
+def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup",
+                  reward_scale: float = 1.0) -> dict[tuple[str, str], list[tuple[float, int]]]:
+    """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder`` trained
+    with reward weight ``reward_scale``: the many-episode evaluation of ``scripts/evaluate_checkpoints.py``
+    where ``results`` holds one for that very file, else the card's final (one-episode) evaluation."""
     out: dict[tuple[str, str], list[tuple[float, int]]] = {}
     for path in comparable(folder):
         try:
@@ -56,7 +58,7 @@ def final_returns(folder: Path, results: dict[str, dict] | None = None, task: st
             continue
         scales = card.get("config", {}).get("objective", {}).get("scales", {})
         if (card.get("task") != task or card.get("replay_provenance") or not card.get("eval")
-                or scales.get("reward", 1.0) != 1.0):
+                or scales.get("reward", 1.0) != reward_scale):
             continue
         entry = current(results or {}, path)
         value = ((float(entry["mean"]), int(entry["episodes"])) if entry
@@ -118,6 +120,11 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     text, r = _ratio_claim(runs, "video", "tpc", "dreamer")
     rows.append(("(b) natural video (test clips): TPC above Dreamer by >= 20%", text,
                  "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    paper = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD)
+    text, r = _ratio_claim({**paper, ("dreamer", "video"): runs.get(("dreamer", "video"), [])}, "video", "tpc",
+                           "dreamer")
+    rows.append((f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward weight 1)",
+                 text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
     rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
     for bg in ("none", "video"):
         text, r = _ratio_claim(runs, bg, "spc", "tpc")

@@ -247,6 +247,24 @@ def test_reward_weight_view(ctx):
     assert "reward weight λ4 must be one of" in quiet(h.reward_weight, ctx, "7")[-1]
 
 
+def test_reward_figure_compares_weights_on_one_background_only():
+    from app.catalog import CheckpointInfo
+    from app.figures import reward_figure
+
+    def info(name, background, scale, ret):
+        return CheckpointInfo(name, name, "tpc", "cartpole_swingup", background, "cpu", scale, 100_000,
+                              ((100_000, ret),))
+
+    fig = reward_figure([info("a", "video", 1.0, 100.0), info("b", "video", 1.0, 140.0),
+                         info("c", "video", 1000.0, 200.0), info("d", "none", 1.0, 150.0)], 1000.0)
+    series = {d.name: d for d in fig.data}
+    assert set(series) == {"tpc · cartpole_swingup · bg video", "tpc · cartpole_swingup · bg video (mean)",
+                           "tpc · cartpole_swingup · bg none"}
+    mean = series["tpc · cartpole_swingup · bg video (mean)"]
+    assert list(mean.x) == [1.0, 1000.0] and list(mean.y) == [120.0, 200.0]
+    assert list(series["tpc · cartpole_swingup · bg none"].y) == [150.0]  # no line for one weight
+
+
 def test_training_control_runs_and_adds_the_checkpoint(ctx):
     for args, message in ((("huge", "tpc", "none", 1.0, 40, 0), "preset must be one of"),
                           (("debug", "tpc", "none", -1.0, 40, 0), "reward weight λ4 must be a number"),

@@ -52,6 +52,7 @@ def test_learning_curves_averages_only_seeds_of_one_setting(scripts):
     text = lc.table(mixed)
     assert "mean" not in text and "| 10k | 100.0 | 200.0 |" in text
 
+
 def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
     rb = scripts("readme_blocks")
     readme = tmp_path / "README.md"
@@ -99,10 +100,13 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert cl.final_returns(ckpts) == {("tpc", "none"): [(100.0, 1), (200.0, 1)], ("dreamer", "none"): [(160.0, 1)],
                                        ("spc", "none"): [(75.0, 1)], ("tpc", "video"): [(130.0, 1)],
                                        ("dreamer", "video"): [(120.0, 1)]}
-    rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)}
+    rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)
+            if "lambda4" not in claim}
     assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 (n=1, 1 episode each); "
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
+    paper = next((t, v) for c, t, v in cl.claims(ckpts, analysis) if "lambda4 = 1000" in c)
+    assert paper == ("tpc 900.0 (n=1, 1 episode each); dreamer 120.0 (n=1, 1 episode each); ratio 7.50", "holds")
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
     assert "mean frame, no information: fg 0.0600 / bg 0.0700; probe MSE on 40 held-out frames" in rows["(c)"][0]
     d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)")]

@@ -15,6 +15,7 @@ from app.catalog import CheckpointInfo
 MOVED = "rgb(245,130,30)"
 REFERENCE = "rgba(150,150,160,0.55)"
 METHOD_COLORS = {"tpc": "#1f77b4", "spc": "#2ca02c", "dreamer": "#d62728", "cvrl": "#9467bd"}
+BACKGROUND_SYMBOLS = {"none": "circle", "video": "diamond", "random": "square", "motion": "triangle-up"}
 
 
 def _style(fig: go.Figure, height: int) -> go.Figure:
@@ -83,7 +84,8 @@ def reward_figure(infos: Sequence[CheckpointInfo], selected: float | None = None
         color = METHOD_COLORS.get(method)
         name = f"{method} · {task} · bg {background}"
         fig.add_trace(go.Scatter(x=[i.reward_scale for i in items], y=[i.last_return for i in items],
-                                 mode="markers", name=name, legendgroup=name, marker=dict(size=9, color=color),
+                                 mode="markers", name=name, legendgroup=name,
+                                 marker=dict(size=9, color=color, symbol=BACKGROUND_SYMBOLS.get(background, "x")),
                                  text=[i.name for i in items]))
         scales = sorted({i.reward_scale for i in items})
         if len(scales) > 1:
@@ -97,4 +99,4 @@ def reward_figure(infos: Sequence[CheckpointInfo], selected: float | None = None
     if not groups:
         fig.add_annotation(text="no evaluated checkpoints yet", showarrow=False, x=0.5, y=0.5, xref="paper",
                            yref="paper")
-    return _style(fig, 360)
+    return _style(fig, 440).update_layout(legend=dict(y=-0.25), margin=dict(b=60))

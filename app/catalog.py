@@ -61,6 +61,7 @@ class CheckpointInfo:
     reward_scale: float
     env_steps: int
     eval_returns: tuple[tuple[int, float], ...]  # (env steps, mean return) of each evaluation
+    world_model_only: bool = False  # trained on saved episodes without behaviour learning: no policy to score
 
     @property
     def label(self) -> str:
@@ -70,7 +71,9 @@ class CheckpointInfo:
 
     @property
     def last_return(self) -> float | None:
-        return self.eval_returns[-1][1] if self.eval_returns else None
+        """The last evaluation's return; ``None`` before any, and for world-model-only runs (their actor was
+        never trained, so its return says nothing about the method)."""
+        return self.eval_returns[-1][1] if self.eval_returns and not self.world_model_only else None
 
 
 def info_from_card(path: Path, card: dict[str, Any], name: str) -> CheckpointInfo:
@@ -79,7 +82,8 @@ def info_from_card(path: Path, card: dict[str, Any], name: str) -> CheckpointInf
     evals = tuple((int(e["env_steps"]), float(e["return_mean"])) for e in card.get("eval", []))
     return CheckpointInfo(str(path), name, str(card.get("method", "?")), str(card.get("task", "?")),
                           str(card.get("background", "?")), str(card.get("preset", "?")),
-                          float(scales.get("reward", math.nan)), int(card.get("env_steps", 0)), evals)
+                          float(scales.get("reward", math.nan)), int(card.get("env_steps", 0)), evals,
+                          world_model_only=bool(card.get("replay_provenance")))
 
 
 class Catalog:

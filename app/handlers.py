@@ -267,6 +267,12 @@ def reward_scales(ctx: AppContext) -> list[str]:
     return [f"{v:g}" for v in values]
 
 
+def _return_cell(info: CheckpointInfo) -> str:
+    if info.world_model_only:
+        return "world model only"
+    return "—" if info.last_return is None else f"{info.last_return:.1f}"
+
+
 @friendly(2)
 def reward_weight(ctx: AppContext, scale: Any) -> tuple[Any, str]:
     """The checkpoints trained with reward weight ``scale`` and the return-vs-weight figure."""
@@ -276,7 +282,7 @@ def reward_weight(ctx: AppContext, scale: Any) -> tuple[Any, str]:
     value = float(check_choice(scale, reward_scales(ctx), "reward weight λ4"))
     picked = [i for i in infos if i.reward_scale == value]
     rows = "\n".join(f"| {i.method} | {i.task} | {i.background} | {i.env_steps} | "
-                     f"{'—' if i.last_return is None else f'{i.last_return:.1f}'} | {i.name} |" for i in picked)
+                     f"{_return_cell(i)} | {i.name} |" for i in picked)
     status = (f"**λ4 = {value:g}**: {len(picked)} checkpoint(s)\n\n| method | task | background | env steps | "
               f"last eval return | name |\n|---|---|---|---|---|---|\n{rows}")
     return figures.reward_figure(infos, value), status

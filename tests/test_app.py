@@ -263,6 +263,9 @@ def test_reward_figure_compares_weights_on_one_background_only():
     mean = series["tpc · cartpole_swingup · bg video (mean)"]
     assert list(mean.x) == [1.0, 1000.0] and list(mean.y) == [120.0, 200.0]
     assert list(series["tpc · cartpole_swingup · bg none"].y) == [150.0]  # no line for one weight
+    wm = CheckpointInfo("w", "w", "tpc", "cartpole_swingup", "random", "cpu", 1.0, 36_000, ((36_000, 90.0),),
+                        world_model_only=True)
+    assert wm.last_return is None and not reward_figure([wm]).data  # an untrained actor's return is not shown
 
 
 def test_training_control_runs_and_adds_the_checkpoint(ctx):

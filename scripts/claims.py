@@ -117,14 +117,12 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     text, r = _ratio_claim(runs, "none", "tpc", "dreamer")
     rows.append(("(a) standard: TPC within 20% of Dreamer", text,
                  "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
-    text, r = _ratio_claim(runs, "video", "tpc", "dreamer")
-    rows.append(("(b) natural video (test clips): TPC above Dreamer by >= 20%", text,
-                 "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
-    paper = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD)
-    text, r = _ratio_claim({**paper, ("dreamer", "video"): runs.get(("dreamer", "video"), [])}, "video", "tpc",
-                           "dreamer")
-    rows.append((f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward weight 1)",
-                 text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    paper_tpc = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD).get(("tpc", "video"))
+    for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
+                       (f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward "
+                        "weight 1)", paper_tpc)):
+        text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
+        rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
     rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
     for bg in ("none", "video"):
         text, r = _ratio_claim(runs, bg, "spc", "tpc")

@@ -34,7 +34,6 @@ def test_learning_curves_table_counts_runs_reaching_the_target(scripts):
     assert "1 of 2 runs reach a final eval return >= 250" in lc.summary(cards, 250.0)
 
 
-
 def test_learning_curves_averages_only_seeds_of_one_setting(scripts):
     lc = scripts("learning_curves")
     from tpc_core.config import make_config, replace, to_dict

@@ -17,8 +17,11 @@
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
 (``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
 averaged over seeds (n = seeds); runs are the cards of
-``checkpoints/*.safetensors`` and ``checkpoints/seeds/*.safetensors`` with lambda4 = 1 (or 1000 for the
-second row of (b)) that interacted with the environment (not the world-model-only runs, not ``ablations/``).
+``checkpoints/*.safetensors``, ``checkpoints/seeds/`` and ``checkpoints/negbatch/`` with lambda4 = 1 (or 1000
+for the second row of (b)) that interacted with the environment (not the world-model-only runs, not
+``ablations/``). TPC and SPC runs count where their InfoNCE candidates are the paper's (``objective.negatives
+= step``), and again, in a second row of (a) and of standard (d), where they are the whole batch's
+(``batch``); Dreamer has no InfoNCE term and counts in both.
 Every number comes from a card or the analysis JSON; the thresholds are the constants below.
 """
 
@@ -29,7 +32,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from evaluate_checkpoints import RESULTS, comparable, current, load_results
+from evaluate_checkpoints import RESULTS, comparable, current, load_results, negatives_of
 from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import CheckpointError, read_card
@@ -42,14 +45,19 @@ ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
 ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
                                                        for m in ("tpc", "spc", "dreamer"))
                + " --background random --policy random --eval-episodes 0 --out assets/analysis/cartpole_random")
+#: The rows of (a) and (d) whose TPC and SPC runs drew their InfoNCE candidates from the whole batch
+#: (``--objective.negatives batch``) instead of the paper's same-step sequences.
+BATCH_ROW = "the same, TPC and SPC with InfoNCE negatives from the whole batch (`--objective.negatives batch`)"
 # random actions: the world-model-only runs never trained an actor, and every model then sees the same episodes
 
 
 def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup",
-                  reward_scale: float = 1.0) -> dict[tuple[str, str], list[tuple[float, int]]]:
+                  reward_scale: float = 1.0, negatives: str = "step"
+                  ) -> dict[tuple[str, str], list[tuple[float, int]]]:
     """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder`` trained
-    with reward weight ``reward_scale``: the many-episode evaluation of ``scripts/evaluate_checkpoints.py``
-    where ``results`` holds one for that very file, else the card's final (one-episode) evaluation."""
+    with reward weight ``reward_scale`` and, for TPC and SPC, InfoNCE candidates ``negatives``: the
+    many-episode evaluation of ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very
+    file, else the card's final (one-episode) evaluation."""
     out: dict[tuple[str, str], list[tuple[float, int]]] = {}
     for path in comparable(folder):
         try:
@@ -58,7 +66,7 @@ def final_returns(folder: Path, results: dict[str, dict] | None = None, task: st
             continue
         scales = card.get("config", {}).get("objective", {}).get("scales", {})
         if (card.get("task") != task or card.get("replay_provenance") or not card.get("eval")
-                or scales.get("reward", 1.0) != reward_scale):
+                or scales.get("reward", 1.0) != reward_scale or negatives_of(card) not in (None, negatives)):
             continue
         entry = current(results or {}, path)
         value = ((float(entry["mean"]), int(entry["episodes"])) if entry
@@ -113,10 +121,11 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
            ) -> list[tuple[str, str, str]]:
     """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
     runs = final_returns(folder, results)
+    batch = final_returns(folder, results, negatives="batch")
     rows = []
-    text, r = _ratio_claim(runs, "none", "tpc", "dreamer")
-    rows.append(("(a) standard: TPC within 20% of Dreamer", text,
-                 "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+    for label, source in (("(a) standard: TPC within 20% of Dreamer", runs), (f"(a) {BATCH_ROW}", batch)):
+        text, r = _ratio_claim(source, "none", "tpc", "dreamer")
+        rows.append((label, text, "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
     paper_tpc = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD).get(("tpc", "video"))
     for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
                        (f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward "
@@ -124,13 +133,14 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
     rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
-    for bg in ("none", "video"):
-        text, r = _ratio_claim(runs, bg, "spc", "tpc")
-        tpc = runs.get(("tpc", bg))
+    for label, bg, source in (("(d) standard: SPC below 80% of TPC", "none", runs), (f"(d) {BATCH_ROW}", "none", batch),
+                              ("(d) natural video: SPC below 80% of TPC", "video", runs)):
+        text, r = _ratio_claim(source, bg, "spc", "tpc")
+        tpc = source.get(("tpc", bg))
         learns = bool(tpc) and _mean(tpc) >= (1 + MARGIN) * random_return
         verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
                    else "holds" if r <= 1 - MARGIN else "does not hold")
-        rows.append((f"(d) {'standard' if bg == 'none' else 'natural video'}: SPC below 80% of TPC", text, verdict))
+        rows.append((label, text, verdict))
     return rows
 
 

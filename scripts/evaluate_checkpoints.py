@@ -27,9 +27,17 @@ RESULTS = ROOT / "assets" / "evaluation.json"
 
 
 def comparable(folder: Path) -> list[Path]:
-    """The checkpoints claims.py compares: ``folder/*.safetensors`` and ``folder/seeds/*.safetensors``."""
-    return sorted(p for p in [*folder.glob("*.safetensors"), *(folder / "seeds").glob("*.safetensors")]
-                  if ".probe-" not in p.name)
+    """The checkpoints claims.py compares: ``folder/*.safetensors`` and those of its ``seeds/`` and
+    ``negbatch/`` (TPC and SPC with ``--objective.negatives batch``) subfolders."""
+    found = [p for sub in (".", "seeds", "negbatch") for p in (folder / sub).glob("*.safetensors")]
+    return sorted(p for p in found if ".probe-" not in p.name)
+
+
+def negatives_of(card: dict) -> str | None:
+    """The InfoNCE candidate set of a TPC-family run (``objective.negatives``; cards from before the option
+    hold the paper's ``"step"``), ``None`` for objectives without it (Dreamer, CVRL)."""
+    objective = card.get("config", {}).get("objective", {})
+    return objective.get("negatives", "step") if objective.get("name", "tpc") == "tpc" else None
 
 
 def key_of(path: Path) -> str:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evaluate_checkpoints import RESULTS, current, load_results
+from evaluate_checkpoints import RESULTS, current, load_results, negatives_of
 from readme_blocks import rewrite_block
 
 from tpc_core.checkpoint import CheckpointError, read_card
@@ -35,15 +35,16 @@ def row(path: Path, name: str, results: dict[str, dict]) -> str:
     many = current(results, path) if evals else None
     many_text = f"{many['mean']:.1f} ± {many['std']:.1f} ({many['episodes']} ep.)" if many else "-"
     return (f"| `{name}` | {card.get('method')} | {card.get('task')} | {card.get('background')} | "
-            f"{scales.get('reward', '-')} | {card.get('seed')} | {card.get('preset')} | {card.get('env_steps')} | "
+            f"{scales.get('reward', '-')} | {negatives_of(card) or '-'} | {card.get('seed')} | {card.get('preset')} | "
+            f"{card.get('env_steps')} | "
             f"{card.get('wall_time_s', 0) / 60:.0f} min | {card.get('eval_split', '-')} | {last_text} | {best_text} | "
             f"{many_text} |")
 
 
 def table(folder: Path, results: dict[str, dict] | None = None) -> str:
     results = load_results(RESULTS) if results is None else results
-    head = ("| checkpoint | method | task | background | lambda4 | seed | preset | env steps | wall time | "
-            "eval clips | final eval (1 ep.) | best eval (1 ep.) | final policy |\n|" + "---|" * 13)
+    head = ("| checkpoint | method | task | background | lambda4 | negatives | seed | preset | env steps | wall time | "
+            "eval clips | final eval (1 ep.) | best eval (1 ep.) | final policy |\n|" + "---|" * 14)
     rows = []
     for path in sorted([*folder.glob("*.safetensors"), *folder.glob("*/*.safetensors")]):
         if ".probe-" in path.name:
@@ -51,8 +52,8 @@ def table(folder: Path, results: dict[str, dict] | None = None) -> str:
         try:
             rows.append(row(path, str(path.relative_to(folder)), results))
         except CheckpointError as e:
-            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 11)
-    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 12)
+            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 13)
+    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 13)
 
 
 def main() -> None:

@@ -63,11 +63,13 @@ def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
 
 
 def _ship(folder: Path, name: str, method: str, background: str, final: float, reward: float = 1.0,
-          provenance: dict | None = None) -> None:
-    agent = Agent(make_config("debug", method), 1)
+          provenance: dict | None = None, negatives: str = "step") -> None:
+    cfg = make_config("debug", method)
+    agent = Agent(cfg, 1)
+    objective = {"name": cfg.objective.name, "scales": {"reward": reward}, "negatives": negatives}
     card = {"method": method, "task": "cartpole_swingup", "background": background, "seed": 0,
             "eval": [{"env_steps": 100_000, "return_mean": final}],
-            "config": {"objective": {"scales": {"reward": reward}}}, "replay_provenance": provenance}
+            "config": {"objective": objective}, "replay_provenance": provenance}
     checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
 
 
@@ -92,6 +94,8 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     _ship(ckpts, "tpc_video_r1000", "tpc", "video", 900.0, reward=1000.0)  # not comparable: lambda4 = 1000
     _ship(ckpts, "tpc_random_wm", "tpc", "random", 900.0, provenance={"set": "x"})  # world model only
     _ship(ckpts / "ablations", "tpc_none_x", "tpc", "none", 900.0)  # ablations are not the method
+    _ship(ckpts / "negbatch", "tpc_none_nb", "tpc", "none", 240.0, negatives="batch")  # rows of their own
+    _ship(ckpts / "negbatch", "spc_none_nb", "spc", "none", 120.0, negatives="batch")
     analysis = tmp_path / "analysis.json"
     errors = {"tpc": (0.01, 0.05), "spc": (0.03, 0.04), "dreamer": (0.02, 0.01)}
     _write_analysis(analysis, errors)
@@ -99,8 +103,16 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert cl.final_returns(ckpts) == {("tpc", "none"): [(100.0, 1), (200.0, 1)], ("dreamer", "none"): [(160.0, 1)],
                                        ("spc", "none"): [(75.0, 1)], ("tpc", "video"): [(130.0, 1)],
                                        ("dreamer", "video"): [(120.0, 1)]}
-    rows = {claim[:3]: (text, verdict) for claim, text, verdict in cl.claims(ckpts, analysis)
-            if "lambda4" not in claim}
+    assert cl.final_returns(ckpts, negatives="batch") == {
+        ("tpc", "none"): [(240.0, 1)], ("spc", "none"): [(120.0, 1)], ("dreamer", "none"): [(160.0, 1)],
+        ("dreamer", "video"): [(120.0, 1)]}  # Dreamer has no InfoNCE candidates: it is in both
+    every = cl.claims(ckpts, analysis)
+    batch = [(text, verdict) for claim, text, verdict in every if cl.BATCH_ROW in claim]
+    assert batch == [("tpc 240.0 (n=1, 1 episode each); dreamer 160.0 (n=1, 1 episode each); ratio 1.50",
+                      "does not hold"),
+                     ("spc 120.0 (n=1, 1 episode each); tpc 240.0 (n=1, 1 episode each); ratio 0.50", "holds")]
+    rows = {claim[:3]: (text, verdict) for claim, text, verdict in every
+            if "lambda4" not in claim and cl.BATCH_ROW not in claim}
     assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 (n=1, 1 episode each); "
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
@@ -108,7 +120,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert paper == ("tpc 900.0 (n=1, 1 episode each); dreamer 120.0 (n=1, 1 episode each); ratio 7.50", "holds")
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
     assert "mean frame, no information: fg 0.0600 / bg 0.0700; probe MSE on 40 held-out frames" in rows["(c)"][0]
-    d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)")]
+    d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)") and cl.BATCH_ROW not in c]
     assert d == ["holds", "n/a"]  # standard: 75 / 150 = 0.5; video: SPC not trained
     assert cl.probe_claim(tmp_path / "missing.json") == ("not measured yet", "n/a")
     errors["dreamer"] = (0.005, 0.01)
@@ -155,13 +167,20 @@ def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts,
     _ship(ckpts, "tpc_none", "tpc", "none", 200.0)
     _ship(ckpts, "tpc_random_wm", "tpc", "random", 900.0, provenance={"set": "x"})
     _ship(ckpts / "ablations", "tpc_none_x", "tpc", "none", 50.0)
+    _ship(ckpts / "negbatch", "tpc_none_nb", "tpc", "none", 240.0, negatives="batch")
+    _ship(ckpts, "dreamer_none", "dreamer", "none", 160.0)
     (ckpts / "tpc_none.probe-random.safetensors").write_bytes(b"a probe, not a checkpoint")
     path = ckpts / "tpc_none.safetensors"
     results = {ev.key_of(path): {"sha256": ev.checkpoint_hash(path), "mean": 180.0, "std": 5.0, "episodes": 10},
                ev.key_of(ckpts / "ablations" / "tpc_none_x.safetensors"): {"sha256": "stale", "mean": 1.0,
                                                                           "std": 0.0, "episodes": 10}}
     rows = {line.split("|")[1].strip(" `"): line for line in rt.table(ckpts, results).splitlines()[2:]}
-    assert set(rows) == {"tpc_none.safetensors", "tpc_random_wm.safetensors", "ablations/tpc_none_x.safetensors"}
+    assert set(rows) == {"tpc_none.safetensors", "tpc_random_wm.safetensors", "ablations/tpc_none_x.safetensors",
+                         "negbatch/tpc_none_nb.safetensors", "dreamer_none.safetensors"}
+    # the InfoNCE candidates: TPC's from its config, none for Dreamer's objective
+    assert "| none | 1.0 | step | 0 |" in rows["tpc_none.safetensors"]
+    assert "| none | 1.0 | batch | 0 |" in rows["negbatch/tpc_none_nb.safetensors"]
+    assert "| none | 1.0 | - | 0 |" in rows["dreamer_none.safetensors"]
     assert "| 200.0 | 200.0 @ 100k | 180.0 ± 5.0 (10 ep.) |" in rows["tpc_none.safetensors"]
     assert "world model only" in rows["tpc_random_wm.safetensors"] and "900" not in rows["tpc_random_wm.safetensors"]
     assert rows["ablations/tpc_none_x.safetensors"].endswith("| 50.0 | 50.0 @ 100k | - |")  # stale: not shown

@@ -3,6 +3,7 @@
     python scripts/bench_agent.py                       # cpu preset: bf16-conv vs fp32, tpc and dreamer
     python scripts/bench_agent.py --methods tpc --precisions bf16-conv fp32 bf16 --repeats 10
     python scripts/bench_agent.py --methods tpc --precisions bf16-conv --shapes 32x32 64x16   # batch shapes
+    python scripts/bench_agent.py --methods tpc spc --precisions bf16-conv --negatives step batch  # InfoNCE sets
 
 Prints seconds per update, updates/s, and each row's ratio to the first row of the same method, plus env
 steps/s of policy rollouts. Ratios hold on these noisy machines; absolute times do not.
@@ -11,12 +12,13 @@ steps/s of policy rollouts. Ratios hold on these noisy machines; absolute times 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import torch
 
 from tpc_core.agent import Agent, frozen
-from tpc_core.config import make_config
+from tpc_core.config import NEGATIVES, make_config
 
 
 def fake_batch(cfg, action_dim: int) -> dict[str, torch.Tensor]:
@@ -37,13 +39,14 @@ def parse_shape(text: str) -> tuple[int, int]:
 
 
 def time_update(preset: str, method: str, precision: str, repeats: int, device: str,
-                shape: tuple[int, int] | None = None) -> tuple[float, float]:
+                shape: tuple[int, int] | None = None, negatives: str | None = None) -> tuple[float, float]:
     """Mean seconds of (world-model update, full update) after 2 warm-up updates (``shape``: batch x length,
-    default the preset's)."""
+    default the preset's; ``negatives``: ``objective.negatives``, default the preset's)."""
     train = {"precision": precision, "device": device}
     if shape is not None:
         train.update(batch=shape[0], seq_len=shape[1])
-    cfg = make_config(preset, method, train=train)
+    objective = {} if negatives is None else {"negatives": negatives}
+    cfg = make_config(preset, method, train=train, objective=objective)
     agent = Agent(cfg, 1)
     batch = {k: v.to(agent.device) for k, v in fake_batch(cfg, 1).items()}
     for _ in range(2):
@@ -86,23 +89,27 @@ def main() -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--shapes", nargs="+", type=parse_shape, default=[None],
                    help="Batch shapes BxT to time side by side (default: the preset's, per method).")
+    p.add_argument("--negatives", nargs="+", choices=NEGATIVES, default=[None],
+                   help="InfoNCE candidate sets (objective.negatives) to time side by side, for the methods "
+                        "with InfoNCE terms (default: the preset's).")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"preset {args.preset}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"cuda {torch.cuda.is_available()}")
-    print(f"{'method':10s} {'precision':10s} {'batch':>7s} {'wm s':>7s} {'full s':>7s} {'upd/s':>6s} "
-          f"{'speed-up':>8s}")
+    print(f"{'method':10s} {'precision':10s} {'batch':>7s} {'negatives':>9s} {'wm s':>7s} {'full s':>7s} "
+          f"{'upd/s':>6s} {'speed-up':>8s}")
     for method in args.methods:
         base, best = None, float("inf")
         cfg = make_config(args.preset, method)
-        for precision in args.precisions:
-            for shape in args.shapes:
-                wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape)
-                base = base or full
-                best = min(best, full)
-                b, t = shape or (cfg.train.batch, cfg.train.seq_len)
-                print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
-                      f"{base / full:7.2f}x", flush=True)
+        sets = args.negatives if cfg.objective.name == "tpc" else [None]  # Dreamer, CVRL: no InfoNCE set
+        for precision, shape, negatives in itertools.product(args.precisions, args.shapes, sets):
+            wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape, negatives)
+            base = base or full
+            best = min(best, full)
+            b, t = shape or (cfg.train.batch, cfg.train.seq_len)
+            neg = negatives or (cfg.objective.negatives if cfg.objective.name == "tpc" else "-")
+            print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {neg:>9s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
+                  f"{base / full:7.2f}x", flush=True)
         per_episode = cfg.train.updates_per_episode
         hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "

@@ -37,6 +37,9 @@ class Run:
     task: str = "cartpole_swingup"
     shared: str | None = None  # world model only: train on this shared episode set (no env interaction)
     wm_updates: int = 0  # world-model updates of a shared-set run
+    # InfoNCE candidates (objective.negatives); the set was trained with the paper's "step", before the cpu
+    # preset took "batch", and keeps it so that this script reproduces the shipped files (cards: full config)
+    negatives: str | None = "step"
 
     def args(self, preset: str, steps: int, out: Path, shared_episodes: int = 0) -> list[str]:
         if self.shared is not None:
@@ -47,6 +50,8 @@ class Run:
              "--seed", str(self.seed), "--steps", str(steps), "--out", str(out), "--no-progress"]
         if self.reward_scale is not None:
             a += ["--objective.scales.reward", str(self.reward_scale)]
+        if self.negatives is not None:
+            a += ["--objective.negatives", self.negatives]
         if self.shared is not None:
             a += ["--train.prefill_episodes", str(shared_episodes), "--train.pretrain_updates", str(self.wm_updates)]
         return a

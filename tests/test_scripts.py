@@ -1,4 +1,4 @@
-"""The README-generating scripts: learning curves, the claims table and the README block rewriter."""
+"""The scripts: learning curves, the claims and results tables, the README block rewriter, diagnosis, benchmark."""
 
 from __future__ import annotations
 
@@ -194,3 +194,15 @@ def test_diagnose_state_counts_live_code_directions(scripts):
     live = rng.normal(size=(4, 50, 3)) @ rng.normal(size=(3, 10))  # 3 directions embedded in 10 dims
     assert ds.live_directions(live + 1e-4 * rng.normal(size=live.shape)) == 3
     assert ds.live_directions(rng.normal(size=(4, 50, 10))) >= 9
+
+
+def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, capsys, monkeypatch):
+    """One row per (method, negatives) for methods with InfoNCE terms, one for Dreamer; ratios to the first."""
+    bench = scripts("bench_agent")
+    monkeypatch.setattr("sys.argv", ["bench_agent.py", "--preset", "debug", "--methods", "tpc", "dreamer",
+                                     "--precisions", "fp32", "--negatives", "step", "batch", "--repeats", "1",
+                                     "--threads", "1", "--device", "cpu"])
+    bench.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("tpc ", "dreamer "))]
+    assert [(r[0], r[3]) for r in rows] == [("tpc", "step"), ("tpc", "batch"), ("dreamer", "-")]
+    assert rows[0][-1] == "1.00x" and rows[2][-1] == "1.00x" and all(float(r[5]) > 0 for r in rows)

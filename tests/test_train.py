@@ -93,6 +93,7 @@ def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_p
         card = checkpoint.read_card(tmp_path / "ck" / f"{name}.safetensors")
         assert card["method"] == method and card["env_steps"] == 120
         assert card["config"]["train"]["threads"] >= 1
+        assert card["config"]["objective"]["negatives"] == "step"  # pinned: the set's InfoNCE candidates
     # the world-model-only run trained on the shared episodes (2 policy + 1 random, re-rendered), no actor updates
     wm = checkpoint.read_card(tmp_path / "ck" / f"{names[2]}.safetensors")
     prov = wm["replay_provenance"]

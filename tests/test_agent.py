@@ -190,3 +190,9 @@ def test_preprocess_values_and_channels_last_layout():
     fp32 = enc(image)
     enc.channels_last = True
     torch.testing.assert_close(enc(image), fp32)  # the layout changes speed, not values
+    # bf16 frames: exactly what autocast makes of the float ones, for every pixel value
+    every = torch.arange(256, dtype=torch.uint8).reshape(1, 16, 16, 1).expand(1, 16, 16, 3)
+    assert torch.equal(preprocess(every, torch.bfloat16), preprocess(every).to(torch.bfloat16))
+    assert preprocess(obs, torch.bfloat16).reshape(-1, 3, 64, 64).is_contiguous(memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # so the bf16-conv encoder's codes do not change
+        assert torch.equal(enc(preprocess(obs, torch.bfloat16)), enc(image))

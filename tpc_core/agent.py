@@ -98,7 +98,9 @@ class WorldModel(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
         """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
-        image = preprocess(obs)
+        # bf16 frames where the conv nets run in bf16 and nothing else reads them (Dreamer's decoder target does)
+        low = self.cfg.train.precision != "fp32" and self.decoder is None
+        image = preprocess(obs, torch.bfloat16 if low else torch.float32)
         embed = self.embed(image)
         states = self.rssm.observe(self.obs_input(embed), action)
         feat = states.feat()

@@ -25,14 +25,17 @@ def glorot_init(module: nn.Module) -> None:
             nn.init.zeros_(m.bias_hh)
 
 
-def preprocess(obs: torch.Tensor) -> torch.Tensor:
-    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1).
+def preprocess(obs: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """uint8 (..., H, W, 3) -> (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1), as ``dtype``.
 
     The result is a permuted view that keeps the pixels' HWC order in memory, i.e. it is already
-    ``channels_last`` for the conv nets: one float copy instead of three (under the profiler ~18% of a ``cpu``
-    update went to copying and re-laying out the batch's frames).
+    ``channels_last`` for the conv nets: one copy instead of three (under the profiler ~18% of a ``cpu`` update
+    went to copying and re-laying out the batch's frames). ``torch.bfloat16`` gives bit for bit what bf16
+    autocast makes of the float result (``x - 127.5`` is exact in bf16, then one rounded division), without the
+    float copy and the cast: about half the time of this step.
     """
-    x = obs.contiguous().float().div_(255.0).sub_(0.5)
+    x = obs.contiguous()
+    x = x.float().div_(255.0).sub_(0.5) if dtype == torch.float32 else x.to(dtype).sub_(127.5).div_(255.0)
     return x.permute(*range(obs.dim() - 3), -1, -3, -2)
 
 

@@ -181,9 +181,18 @@ def _cpu() -> Config:
       7k-8k env steps: bonus 0.001 still saturates (|mean| 4.2, std 0.38); 0.01 keeps |mean| ~1.9, std 0.7-1.3,
       gradient norm 3-4 and returns 198/138. The authors' 1,000-2,000 model-only warm-up updates
       (``train.pretrain_updates``) avoided it on 1 of 3 tries only.
+    - InfoNCE candidates from the whole batch (``objective.negatives = "batch"``, K = B*T; not the paper's
+      eq. 4, whose K = B other sequences at the same step; ``--objective.negatives step`` restores it). At
+      B = 32 the paper's candidates differ grossly: the tpc term nears its log 32 bound while the latent keeps
+      little of the pole's angular velocity (state-probe R^2 0.47) and the prior's std falls to 0.07. With the
+      whole batch as candidates the prior must tell neighbouring steps apart: over seeds 0-2 the final policies
+      return 239 / 199 / 206 (10 episodes each) against 160 / 150 / 114 with the paper's, the probe's R^2 is
+      0.68, and an update costs about the same (``scripts/bench_agent.py --negatives step batch``). The
+      paper's own K = 250 would cost ~8x the update here. README "Harder InfoNCE negatives".
     """
     return Config(
         preset="cpu",
+        objective=ObjectiveConfig(negatives="batch"),
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256, actor_entropy=0.01),
         train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="bf16-conv", threads=2),

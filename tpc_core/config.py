@@ -173,8 +173,8 @@ def _cpu() -> Config:
       a full TPC update takes 0.38 s against 0.57 s in fp32 (1.5x; the world-model part 1.8x).
     - conv depth 16 and 200-unit heads: depth 32 costs ~1.5x per update, 400-unit heads ~2x.
     - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
-    - 70 updates per episode: ~44 min of updates for 100k env steps plus ~5 min of acting and evaluation.
-      The paper's 100 per episode would need ~63 min of updates alone.
+    - 70 updates per episode: 100k env steps of cartpole in 55 min alone (seed 3 of this preset, 2 threads).
+      The paper's 100 per episode took 77 min and learned no more (README "Trade-off").
     - actor entropy bonus 0.01 (not in the paper; DreamerV2's): without it the actor optimises an untrained
       model and saturates within 70-140 updates (std 5 -> 0.1-0.2, |mean| 4.5 of 5, gradient norm 2 -> 0.03),
       collects constant-push episodes (return ~73) and stays stuck for ~30k env steps. Measured on seed 0 at
@@ -186,8 +186,8 @@ def _cpu() -> Config:
       B = 32 the paper's candidates differ grossly: the tpc term nears its log 32 bound while the latent keeps
       little of the pole's angular velocity (state-probe R^2 0.47) and the prior's std falls to 0.07. With the
       whole batch as candidates the prior must tell neighbouring steps apart: over seeds 0-2 the final policies
-      return 239 / 199 / 206 (10 episodes each) against 160 / 150 / 114 with the paper's, the probe's R^2 is
-      0.68, and an update costs about the same (``scripts/bench_agent.py --negatives step batch``). The
+      return 239 / 199 / 206 (10 episodes each) against 160 / 150 / 114 with the paper's (seed 3, batch only:
+      88), the probe's R^2 is 0.68, and an update costs about the same (``scripts/bench_agent.py --negatives step batch``). The
       paper's own K = 250 would cost ~8x the update here. README "Harder InfoNCE negatives".
     """
     return Config(

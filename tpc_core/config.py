@@ -187,8 +187,8 @@ def _cpu() -> Config:
       little of the pole's angular velocity (state-probe R^2 0.47) and the prior's std falls to 0.07. With the
       whole batch as candidates the prior must tell neighbouring steps apart: over seeds 0-2 the final policies
       return 239 / 199 / 206 (10 episodes each) against 160 / 150 / 114 with the paper's (seed 3, batch only:
-      88), the probe's R^2 is 0.68, and an update costs about the same (``scripts/bench_agent.py --negatives step batch``). The
-      paper's own K = 250 would cost ~8x the update here. README "Harder InfoNCE negatives".
+      88), the probe's R^2 is 0.68, and an update costs about the same (``scripts/bench_agent.py --negatives
+      step batch``). The paper's own K = 250 would cost ~8x the update here. README "Harder InfoNCE negatives".
     """
     return Config(
         preset="cpu",

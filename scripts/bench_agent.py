@@ -101,13 +101,14 @@ def main() -> None:
     for method in args.methods:
         base, best = None, float("inf")
         cfg = make_config(args.preset, method)
-        sets = args.negatives if cfg.objective.name == "tpc" else [None]  # Dreamer, CVRL: no InfoNCE set
+        # the preset's set where none is named; Dreamer and CVRL have no InfoNCE set
+        sets = [n or cfg.objective.negatives for n in args.negatives] if cfg.objective.name == "tpc" else [None]
         for precision, shape, negatives in itertools.product(args.precisions, args.shapes, sets):
             wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape, negatives)
             base = base or full
             best = min(best, full)
             b, t = shape or (cfg.train.batch, cfg.train.seq_len)
-            neg = negatives or (cfg.objective.negatives if cfg.objective.name == "tpc" else "-")
+            neg = negatives or "-"
             print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {neg:>9s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
                   f"{base / full:7.2f}x", flush=True)
         per_episode = cfg.train.updates_per_episode

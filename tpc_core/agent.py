@@ -67,16 +67,16 @@ class WorldModel(nn.Module):
         self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
         self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
                          if o.name == "cvrl" else None)
-        channels_last = cfg.train.precision != "fp32"
-        self.encoder.channels_last = channels_last
+        self.bf16_conv = cfg.train.precision != "fp32"  # bf16 autocast + channels_last on the conv nets
+        self.encoder.channels_last = self.bf16_conv
         if self.decoder is not None:
-            self.decoder.channels_last = channels_last
-        if channels_last:
+            self.decoder.channels_last = self.bf16_conv
+        if self.bf16_conv:
             self.to(memory_format=torch.channels_last)
 
     def conv_autocast(self) -> contextlib.AbstractContextManager:
         """bf16 autocast for the conv nets unless the precision is fp32."""
-        if self.cfg.train.precision == "fp32":
+        if not self.bf16_conv:
             return contextlib.nullcontext()
         device = next(self.parameters()).device.type
         return torch.autocast(device, dtype=torch.bfloat16)
@@ -99,8 +99,7 @@ class WorldModel(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
         """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
         # bf16 frames where the conv nets run in bf16 and nothing else reads them (Dreamer's decoder target does)
-        low = self.cfg.train.precision != "fp32" and self.decoder is None
-        image = preprocess(obs, torch.bfloat16 if low else torch.float32)
+        image = preprocess(obs, torch.bfloat16 if self.bf16_conv and self.decoder is None else torch.float32)
         embed = self.embed(image)
         states = self.rssm.observe(self.obs_input(embed), action)
         feat = states.feat()

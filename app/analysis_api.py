@@ -132,7 +132,7 @@ def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray
     settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES)
     with torch.random.fork_rng():
         probe, _ = fit(feats, frames, settings, default_depth=agent.cfg.model.depth,
-                       default_precision=agent.cfg.train.precision)
+                       default_precision=agent.precision.name)
     return FeatureProbe(probe, "feat", agent.wm.rssm.code_dim)
 
 

@@ -1,12 +1,16 @@
 """Speed of one agent update (world model, behaviour) per preset and precision, measured side by side.
 
-    python scripts/bench_agent.py                       # cpu preset: bf16-conv vs fp32, tpc and dreamer
-    python scripts/bench_agent.py --methods tpc --precisions bf16-conv fp32 bf16 --repeats 10
-    python scripts/bench_agent.py --methods tpc --precisions bf16-conv --shapes 32x32 64x16   # batch shapes
-    python scripts/bench_agent.py --methods tpc spc --precisions bf16-conv --negatives step batch  # InfoNCE sets
+    python scripts/bench_agent.py                       # cpu preset: auto vs fp32 vs bf16-conv, tpc and dreamer
+    python scripts/bench_agent.py --methods tpc --precisions fp32 fp32-cl bf16-conv auto --repeats 5
+    python scripts/bench_agent.py --methods tpc --precisions auto --profile 15      # top ops of one update
+    python scripts/bench_agent.py --methods tpc --precisions auto --compile none observe   # torch.compile
+    python scripts/bench_agent.py --methods tpc --precisions auto --shapes 32x32 64x16   # batch shapes
+    python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
 
-Prints seconds per update, updates/s, and each row's ratio to the first row of the same method, plus env
-steps/s of policy rollouts. Ratios hold on these noisy machines; absolute times do not.
+Prints the CPU (model, SIMD flags, whether bf16 is native), this machine's measured matmul rate per dtype,
+then per row: seconds per update (world model alone, full update), updates/s, the FLOPs of one update (torch's
+flop counter), the achieved GFLOP/s and its share of the fp32 matmul peak, and the ratio to the first row of
+the same method. Ratios hold on these noisy machines; absolute times do not.
 """
 
 from __future__ import annotations
@@ -16,9 +20,13 @@ import itertools
 import time
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from tpc_core.agent import Agent, frozen
 from tpc_core.config import NEGATIVES, make_config
+from tpc_core.precision import PRECISIONS, cpu_info, matmul_gflops, resolve
+
+COMPILE = ("none", "observe")
 
 
 def fake_batch(cfg, action_dim: int) -> dict[str, torch.Tensor]:
@@ -38,19 +46,27 @@ def parse_shape(text: str) -> tuple[int, int]:
     return b, t
 
 
-def time_update(preset: str, method: str, precision: str, repeats: int, device: str,
-                shape: tuple[int, int] | None = None, negatives: str | None = None) -> tuple[float, float]:
-    """Mean seconds of (world-model update, full update) after 2 warm-up updates (``shape``: batch x length,
-    default the preset's; ``negatives``: ``objective.negatives``, default the preset's)."""
+def build(preset: str, method: str, precision: str, device: str, shape: tuple[int, int] | None = None,
+          negatives: str | None = None, compile: str = "none") -> tuple[Agent, dict[str, torch.Tensor], float]:
+    """An agent, a fake batch on its device, and the seconds of its first two (warm-up, compiling) updates."""
     train = {"precision": precision, "device": device}
     if shape is not None:
         train.update(batch=shape[0], seq_len=shape[1])
     objective = {} if negatives is None else {"negatives": negatives}
     cfg = make_config(preset, method, train=train, objective=objective)
+    torch.manual_seed(0)
     agent = Agent(cfg, 1)
+    if compile == "observe":  # the RSSM's filtering loop as one inductor graph (forward and backward)
+        agent.wm.rssm.observe = torch.compile(agent.wm.rssm.observe, dynamic=False)
     batch = {k: v.to(agent.device) for k, v in fake_batch(cfg, 1).items()}
+    tick = time.perf_counter()
     for _ in range(2):
         agent.train_step(batch)
+    return agent, batch, time.perf_counter() - tick
+
+
+def time_update(agent: Agent, batch: dict[str, torch.Tensor], repeats: int) -> tuple[float, float]:
+    """Mean seconds of (world-model update, full update) over ``repeats``."""
     sync = torch.cuda.synchronize if agent.device.type == "cuda" else (lambda: None)
     wm = full = 0.0
     for _ in range(repeats):
@@ -65,6 +81,24 @@ def time_update(preset: str, method: str, precision: str, repeats: int, device: 
         sync()
         full += time.perf_counter() - tick
     return wm / repeats, full / repeats
+
+
+def update_flops(agent: Agent, batch: dict[str, torch.Tensor]) -> int:
+    """FLOPs of one full update, counted by torch's flop counter (matmuls and convolutions)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.train_step(batch)
+    return counter.get_total_flops()
+
+
+def top_ops(agent: Agent, batch: dict[str, torch.Tensor], rows: int) -> str:
+    """torch.profiler's table of the ops with the most self CPU time over 2 updates."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(2):
+            agent.train_step(batch)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
 def time_acting(preset: str, method: str, steps: int) -> float:
@@ -83,7 +117,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="cpu")
     p.add_argument("--methods", nargs="+", default=["tpc", "dreamer"])
-    p.add_argument("--precisions", nargs="+", default=["bf16-conv", "fp32"])
+    p.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["auto", "fp32", "bf16-conv"])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", default="auto")
@@ -92,29 +126,47 @@ def main() -> None:
     p.add_argument("--negatives", nargs="+", choices=NEGATIVES, default=[None],
                    help="InfoNCE candidate sets (objective.negatives) to time side by side, for the methods "
                         "with InfoNCE terms (default: the preset's).")
+    p.add_argument("--compile", nargs="+", choices=COMPILE, default=["none"],
+                   help="torch.compile variants to time side by side (observe: the RSSM filtering loop); the "
+                        "warm-up column then includes the compile time.")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="Print the N ops with the most self CPU time (torch.profiler) for each row.")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    info = cpu_info()
+    peaks = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
+    print(f"cpu: {info.describe()}; native bf16: {'yes' if info.native_bf16 else 'no'}")
     print(f"preset {args.preset}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"cuda {torch.cuda.is_available()}")
-    print(f"{'method':10s} {'precision':10s} {'batch':>7s} {'negatives':>9s} {'wm s':>7s} {'full s':>7s} "
-          f"{'upd/s':>6s} {'speed-up':>8s}")
+    print(f"matmul 1024x1024: fp32 {peaks['fp32']:.0f} GFLOP/s, bf16 {peaks['bf16']:.1f} GFLOP/s")
+    print(f"{'method':10s} {'precision':15s} {'batch':>7s} {'negatives':>9s} {'compile':>7s} {'warm s':>7s} "
+          f"{'wm s':>7s} {'full s':>7s} {'upd/s':>6s} {'GFLOP':>6s} {'GFLOP/s':>7s} {'%peak':>5s} {'speed-up':>8s}")
     for method in args.methods:
         base, best = None, float("inf")
         cfg = make_config(args.preset, method)
         # the preset's set where none is named; Dreamer and CVRL have no InfoNCE set
         sets = [n or cfg.objective.negatives for n in args.negatives] if cfg.objective.name == "tpc" else [None]
-        for precision, shape, negatives in itertools.product(args.precisions, args.shapes, sets):
-            wm, full = time_update(args.preset, method, precision, args.repeats, args.device, shape, negatives)
+        for precision, shape, negatives, comp in itertools.product(args.precisions, args.shapes, sets,
+                                                                   args.compile):
+            agent, batch, warm = build(args.preset, method, precision, args.device, shape, negatives, comp)
+            wm, full = time_update(agent, batch, args.repeats)
+            flops = update_flops(agent, batch)
             base = base or full
             best = min(best, full)
             b, t = shape or (cfg.train.batch, cfg.train.seq_len)
-            neg = negatives or "-"
-            print(f"{method:10s} {precision:10s} {f'{b}x{t}':>7s} {neg:>9s} {wm:7.3f} {full:7.3f} {1 / full:6.2f} "
-                  f"{base / full:7.2f}x", flush=True)
+            name = precision if precision != "auto" else f"auto={agent.precision.name}"
+            peak = peaks["fp32"] if not agent.precision.bf16 else max(peaks.values())
+            rate = flops / full / 1e9
+            print(f"{method:10s} {name:15s} {f'{b}x{t}':>7s} {negatives or '-':>9s} {comp:>7s} {warm:7.1f} "
+                  f"{wm:7.3f} {full:7.3f} {1 / full:6.2f} {flops / 1e9:6.1f} {rate:7.1f} "
+                  f"{100 * rate / peak:4.0f}% {base / full:7.2f}x", flush=True)
+            if args.profile:
+                print(top_ops(agent, batch, args.profile), flush=True)
         per_episode = cfg.train.updates_per_episode
         hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
               f"~{hours:.2f} h of updates at the fastest row's speed")
+    print(f"auto resolves to {resolve('auto', 'cpu')} on this CPU")
     for method in args.methods:
         print(f"acting ({method}): {time_acting(args.preset, method, 200):.0f} agent steps/s (policy only)")
 

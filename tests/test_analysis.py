@@ -45,6 +45,7 @@ from tpc_core.analysis.figures import open_loop_figure, pca_figure, reconstructi
 from tpc_core.analyze import FIGURES, build_parser, main
 from tpc_core.checkpoint import CheckpointError
 from tpc_core.config import make_config
+from tpc_core.precision import resolve
 from tpc_core.rssm import Latent
 from tpc_core.train import CHECKPOINT, train
 
@@ -118,10 +119,14 @@ def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     probe, _ = fit_probe(np.random.rand(8, 5).astype(np.float32), np.zeros((8, 64, 64, 3), np.uint8),
                          ProbeSettings(epochs=1, batch=4, depth=4, precision="bf16-conv"))
     path = save_probe(tmp_path / "x.probe-none.safetensors", probe, {"key": "abc"})
-    again, meta = load_probe(path)
-    assert meta == {"key": "abc"} and again.channels_last
+    again, meta = load_probe(path, precision="bf16-conv")
+    assert meta == {"key": "abc"} and again.channels_last and again.precision.bf16
     feats = np.random.rand(3, 5).astype(np.float32)
     assert np.array_equal(probe.decode(feats), again.decode(feats))
+    # by default it decodes in this machine's precision: the same image up to bf16 rounding
+    here, _ = load_probe(path)
+    assert here.precision.name == resolve("auto")
+    assert np.abs(here.decode(feats).astype(int) - probe.decode(feats).astype(int)).max() <= 3
     assert probe.decode(feats).shape == (3, 64, 64, 3) and probe.decode(feats).dtype == np.uint8
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError):

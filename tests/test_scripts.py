@@ -205,4 +205,17 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
     bench.main()
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("tpc ", "dreamer "))]
     assert [(r[0], r[3]) for r in rows] == [("tpc", "step"), ("tpc", "batch"), ("dreamer", "-")]
-    assert rows[0][-1] == "1.00x" and rows[2][-1] == "1.00x" and all(float(r[5]) > 0 for r in rows)
+    assert rows[0][-1] == "1.00x" and rows[2][-1] == "1.00x" and all(float(r[7]) > 0 for r in rows)
+    # FLOPs counted and the achieved rate reported against the measured peak
+    assert all(float(r[9]) > 0 and float(r[10]) > 0 and r[11].endswith("%") for r in rows)
+
+
+def test_bench_agent_accepts_auto_and_prints_the_machine(scripts, capsys, monkeypatch):
+    bench = scripts("bench_agent")
+    monkeypatch.setattr("sys.argv", ["bench_agent.py", "--preset", "debug", "--methods", "tpc", "--precisions",
+                                     "auto", "fp32", "--repeats", "1", "--threads", "1", "--device", "cpu"])
+    bench.main()
+    out = capsys.readouterr().out
+    assert "native bf16:" in out and "matmul 1024x1024: fp32" in out and "auto resolves to" in out
+    rows = [line.split() for line in out.splitlines() if line.startswith("tpc ")]
+    assert rows[0][1].startswith("auto=") and rows[1][1] == "fp32"

@@ -16,6 +16,7 @@ from . import behavior
 from .config import Config, check_shapes
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
+from .precision import Precision, resolve
 from .rssm import RSSM, Latent
 
 
@@ -56,10 +57,12 @@ class Imagination(NamedTuple):
 class WorldModel(nn.Module):
     """Encoder, RSSM, reward head, and the objective's extra parts (Dreamer's decoder, CVRL's critic W)."""
 
-    def __init__(self, cfg: Config, action_dim: int):
+    def __init__(self, cfg: Config, action_dim: int, precision: Precision | None = None):
         super().__init__()
         m, o = cfg.model, cfg.objective
         self.cfg = cfg
+        # the resolved precision of the conv nets (tpc_core.precision); the config may say "auto"
+        self.precision = precision or Precision(resolve(cfg.train.precision, "cpu"))
         self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
         self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
                          o.posterior, m.min_std, o.smoothing)
@@ -67,19 +70,16 @@ class WorldModel(nn.Module):
         self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
         self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
                          if o.name == "cvrl" else None)
-        self.bf16_conv = cfg.train.precision != "fp32"  # bf16 autocast + channels_last on the conv nets
-        self.encoder.channels_last = self.bf16_conv
+        channels_last = self.precision.channels_last
+        self.encoder.channels_last = channels_last
         if self.decoder is not None:
-            self.decoder.channels_last = self.bf16_conv
-        if self.bf16_conv:
-            self.to(memory_format=torch.channels_last)
+            self.decoder.channels_last = channels_last
+        # the weights move to channels_last in Agent, after their initialisation: filling a channels_last
+        # tensor draws in memory order, so the same seed would give other weights than in fp32
 
     def conv_autocast(self) -> contextlib.AbstractContextManager:
-        """bf16 autocast for the conv nets unless the precision is fp32."""
-        if not self.bf16_conv:
-            return contextlib.nullcontext()
-        device = next(self.parameters()).device.type
-        return torch.autocast(device, dtype=torch.bfloat16)
+        """bf16 autocast for the conv nets where the precision is bf16-conv."""
+        return self.precision.autocast(next(self.parameters()).device.type)
 
     def embed(self, image: torch.Tensor) -> torch.Tensor:
         with self.conv_autocast():
@@ -99,7 +99,7 @@ class WorldModel(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
         """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
         # bf16 frames where the conv nets run in bf16 and nothing else reads them (Dreamer's decoder target does)
-        image = preprocess(obs, torch.bfloat16 if self.bf16_conv and self.decoder is None else torch.float32)
+        image = preprocess(obs, torch.bfloat16 if self.precision.bf16 and self.decoder is None else torch.float32)
         embed = self.embed(image)
         states = self.rssm.observe(self.obs_input(embed), action)
         feat = states.feat()
@@ -112,7 +112,10 @@ class WorldModel(nn.Module):
 class Agent(nn.Module):
     """World model + actor + value (+ target value), their optimisers, and the update rule."""
 
-    def __init__(self, cfg: Config, action_dim: int, device: torch.device | str | None = None):
+    def __init__(self, cfg: Config, action_dim: int, device: torch.device | str | None = None,
+                 precision: str | None = None):
+        """``precision`` overrides ``cfg.train.precision`` (a resumed run keeps its own); either is resolved on
+        ``device`` (``auto``: the fastest on this machine, :mod:`tpc_core.precision`)."""
         super().__init__()
         self.cfg, self.action_dim = cfg, action_dim
         m, t = cfg.model, cfg.train
@@ -121,14 +124,18 @@ class Agent(nn.Module):
         if cfg.behavior.collect not in ("mode", "sample"):
             raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
         check_shapes(cfg)
-        self.wm = WorldModel(cfg, action_dim)
+        device = resolve_device(t.device) if device is None else torch.device(device)
+        self.precision = Precision(resolve(cfg.train.precision if precision is None else precision, device))
+        self.wm = WorldModel(cfg, action_dim, self.precision)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)
         self.value = mlp(feat, m.units, m.value_layers, 1)
         if m.init == "glorot":
             glorot_init(self)
+        if self.precision.channels_last:
+            self.wm.to(memory_format=torch.channels_last)
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
-        self.to(resolve_device(t.device) if device is None else device)
+        self.to(device)
         adam = dict(eps=t.adam_eps)
         self.optims = {
             "model": torch.optim.Adam(self.wm.parameters(), lr=t.model_lr, **adam),

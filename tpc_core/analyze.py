@@ -21,6 +21,7 @@ import numpy as np
 from .analysis import AnalysisSettings, ProbeSettings, analyze_checkpoint, shared_open_loop, shared_trajectory
 from .analysis.figures import image_grid, open_loop_figure, pca_figure, reconstruction_figure, returns_figure
 from .checkpoint import CheckpointError
+from .precision import PRECISIONS
 
 FIGURES = ("reconstruction.png", "pca.png", "open_loop.png", "open_loop_frames.png", "returns.png")
 
@@ -64,8 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--probe-depth", type=int, default=p.depth, help="Probe: conv depth (0: the checkpoint's).")
     ap.add_argument("--probe-feature", default=p.feature, choices=["feat", "code", "deter"],
                     help="Probe input: [s, h], the code s or the deterministic state h.")
-    ap.add_argument("--probe-precision", default=p.precision, choices=["auto", "fp32", "bf16-conv"],
-                    help="Probe: bf16 autocast + channels_last or fp32 (auto: as the checkpoint's world model).")
+    ap.add_argument("--probe-precision", default=p.precision, choices=PRECISIONS,
+                    help="Probe precision (tpc_core.precision; auto: the checkpoint's world model's, as resolved "
+                         "on this machine).")
     ap.add_argument("--columns", type=int, default=10, help="Frames per row in the reconstruction figure.")
     ap.add_argument("--every", type=int, default=4, help="Steps between the reconstruction figure's columns.")
     ap.add_argument("--no-cache", action="store_true", help="Recompute everything (and overwrite the caches).")

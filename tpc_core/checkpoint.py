@@ -20,6 +20,7 @@ from safetensors.torch import save_file
 
 from .agent import Agent
 from .config import Config, from_dict, to_dict
+from .precision import RESOLVED
 
 FORMAT = "tpc-checkpoint"
 VERSION = 1
@@ -113,11 +114,20 @@ def read_card(path: str | os.PathLike) -> dict[str, Any]:
     return json.loads(meta["card"])
 
 
-def load(path: str | os.PathLike, device: str | torch.device | None = None, resume: bool = False
-         ) -> tuple[Agent, dict[str, Any], dict[str, Any], np.random.Generator | None]:
+def run_precision(card: dict[str, Any], cfg: Config) -> str:
+    """The precision a run trained in: the card's resolved one, else its config's (files written before
+    ``auto`` existed hold a resolved name there)."""
+    stored = card.get("precision") or cfg.train.precision
+    return stored if stored in RESOLVED else "auto"
+
+
+def load(path: str | os.PathLike, device: str | torch.device | None = None, resume: bool = False,
+         precision: str | None = None) -> tuple[Agent, dict[str, Any], dict[str, Any], np.random.Generator | None]:
     """Rebuild the agent from a checkpoint: ``(agent, card, counters, numpy rng)``.
 
     ``resume=True`` also restores optimiser moments and RNG states (needs a file saved with optimizer=True).
+    ``precision`` (tpc_core.precision): default the run's own when resuming, else ``auto`` (the fastest on
+    this machine: analysis and acting need not run in the precision a run trained in).
     """
     meta, tensors = read(path)
     try:
@@ -126,7 +136,9 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
         action_dim = int(meta["action_dim"])
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
-    agent = Agent(cfg, action_dim, device=device)
+    if precision is None:
+        precision = run_precision(card, cfg) if resume else "auto"
+    agent = Agent(cfg, action_dim, device=device, precision=precision)
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}
     try:

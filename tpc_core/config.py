@@ -14,6 +14,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from .precision import validate as validate_precision
+
 
 def _f(default: Any, help: str, **kw: Any) -> Any:
     """A dataclass field with a help string (a dict default becomes a factory)."""
@@ -113,7 +115,9 @@ class TrainConfig:
     eval_every: int = _f(10_000, "Evaluate every N environment steps.")
     eval_episodes: int = _f(1, "Episodes per evaluation (paper: 1).")
     checkpoint_every: int = _f(1, "Write the resumable checkpoint every N collected episodes.")
-    precision: str = _f("bf16-conv", "fp32 | bf16-conv (bf16 autocast + channels_last on conv nets) | bf16.")
+    precision: str = _f("auto", "auto (the fastest on this machine: bf16-conv only where bf16 is native; "
+                                "tpc_core.precision) | fp32 | fp32-cl (fp32, channels_last conv nets) | bf16-conv "
+                                "(bf16 autocast + channels_last on the conv nets).")
     device: str = _f("auto", "auto (cuda if available) | cpu | cuda.")
     threads: int = _f(0, "torch CPU threads (0: torch default).")
     seed: int = _f(0, "Seed of networks, replay sampling and the environments.")
@@ -162,15 +166,16 @@ _METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
 # ---------------------------------------------------------------------------------------------- presets
 def _paper() -> Config:
     """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores)."""
-    return Config(preset="paper", train=TrainConfig(precision="fp32"))
+    return Config(preset="paper", train=TrainConfig(precision="auto"))  # auto: fp32 on CUDA, as published
 
 
 def _cpu() -> Config:
     """The default on 2 CPU cores: 100k env steps of cartpole in about an hour.
 
     Measured on the 2-core machines (``python scripts/bench_agent.py``, REFERENCE.md section 4):
-    - bf16 autocast + channels_last on the conv nets only (the RSSM's small per-step ops get slower in bf16):
-      a full TPC update takes 0.38 s against 0.57 s in fp32 (1.5x; the world-model part 1.8x).
+    - ``train.precision = auto`` (:mod:`tpc_core.precision`): bf16 autocast + channels_last on the conv nets
+      only where bf16 is native (AMX: 0.38 s per TPC update against 0.57 s in fp32), fp32 with channels_last
+      conv nets where that is faster (AVX512 without bf16: ~1.7x faster convolutions), else plain fp32.
     - conv depth 16 and 200-unit heads: depth 32 costs ~1.5x per update, 400-unit heads ~2x.
     - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
     - 70 updates per episode: 100k env steps of cartpole in 55 min alone (seed 3 of this preset, 2 threads).
@@ -195,7 +200,7 @@ def _cpu() -> Config:
         objective=ObjectiveConfig(negatives="batch"),
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256, actor_entropy=0.01),
-        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="bf16-conv", threads=2),
+        train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="auto", threads=2),
     )
 
 
@@ -240,6 +245,7 @@ def check_shapes(cfg: Config) -> None:
     """ValueError when the batch cannot feed the objective: the contrastive terms take their negatives from
     the other sequences of the batch, and the temporal terms skip the first ``objective.warmup`` steps."""
     t, o = cfg.train, cfg.objective
+    validate_precision(t.precision)
     if o.negatives not in NEGATIVES:
         raise ValueError(f"objective.negatives must be one of {NEGATIVES}, got {o.negatives!r}")
     if t.batch < 2:
@@ -286,10 +292,12 @@ def from_dict(data: dict[str, Any]) -> Config:
     return build(Config, data)
 
 
-def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", "threads")) -> dict[str, Any]:
+def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", "threads", "precision")
+            ) -> dict[str, Any]:
     """A stored config as JSON types, rebuilt (a field added since it was written counts as its default, the
     behaviour before the field) and without the ``train`` fields named in ``ignore``: two runs with equal
-    settings differ only in those (add ``"seed"`` to compare seeds of one setting)."""
+    settings differ only in those (add ``"seed"`` to compare seeds of one setting). Precision is a speed
+    choice of the machine (tpc_core.precision), not part of the algorithm."""
     out = json.loads(json.dumps(to_dict(from_dict(data))))
     for key in ignore:
         out["train"].pop(key)

@@ -24,6 +24,7 @@ from . import checkpoint
 from .agent import Agent
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, make_config, setting, to_dict
+from .precision import cpu_info
 from .replay import Replay
 from .rollout import env_from_config, run_episode
 
@@ -73,6 +74,11 @@ class Logger:
 
             self.tb = SummaryWriter(str(out / "tb"))
 
+    def event(self, step: int, name: str, **fields: Any) -> None:
+        """A non-numeric record (JSONL only), e.g. ``start`` with the resolved precision and the machine."""
+        self.file.write(json.dumps({"env_steps": step, "event": name, **fields}) + "\n")
+        self.file.flush()
+
     def log(self, step: int, metrics: dict[str, float]) -> None:
         self.file.write(json.dumps({"env_steps": step, **metrics}) + "\n")
         self.file.flush()
@@ -97,7 +103,9 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
     ckpt = out / CHECKPOINT
     replay = Replay(out / "replay")
     if ckpt.exists():
-        agent, card, counters, rng = checkpoint.load(ckpt, resume=True)
+        # a resumed run keeps the precision it started with unless this config names one
+        told = None if cfg.train.precision == "auto" else cfg.train.precision
+        agent, card, counters, rng = checkpoint.load(ckpt, resume=True, precision=told)
         if not _same_run(card["config"], to_dict(cfg)):
             raise SystemExit(f"{out} holds a run with another config; use a new --out or the same flags "
                              f"(only --train.steps may change on resume)")
@@ -117,12 +125,19 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         provenance = replay.directory / "provenance.json"  # episodes given in advance (world-model-only runs)
         if provenance.exists():
             card["replay_provenance"] = json.loads(provenance.read_text())
+    card["precision"] = agent.precision.name
     counters["episodes"] = len(replay)
     counters["env_steps"] = len(replay) * cfg.env.episode_steps
     card["command"] = command or card.get("command", "")
     # a fresh env seed per (re)start keeps episodes reproducible from any resume point
     env = env_for(cfg, t.seed * 100_003 + counters["episodes"])
     logger = Logger(out, tensorboard)
+    cpu = cpu_info().describe() if agent.device.type == "cpu" else torch.cuda.get_device_name(agent.device)
+    logger.event(counters["env_steps"], "start", precision=agent.precision.name,
+                 precision_config=cfg.train.precision, device=str(agent.device), cpu=cpu,
+                 threads=torch.get_num_threads())
+    print(f"precision {agent.precision.name} (train.precision = {cfg.train.precision}) on {cpu}, "
+          f"{torch.get_num_threads()} threads", file=sys.stderr, flush=True)
     bar = None
     if progress:
         from tqdm import tqdm

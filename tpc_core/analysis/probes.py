@@ -27,6 +27,7 @@ from torch import nn
 
 from ..checkpoint import CheckpointError
 from ..nets import ConvDecoder, preprocess
+from ..precision import Precision, resolve
 
 PROBE_FORMAT = "tpc-probe"
 PROBE_VERSION = 1
@@ -42,7 +43,7 @@ class ProbeSettings:
     max_frames: int = 8000
     depth: int = 0  # conv depth of the decoder; 0: the checkpoint's model depth
     feature: str = "feat"  # latent features decoded: feat ([s, h]) | code (s) | deter (h)
-    precision: str = "auto"  # auto (the checkpoint's) | fp32 | bf16-conv (bf16 autocast + channels_last)
+    precision: str = "auto"  # auto (the checkpoint's, resolved on this machine) | tpc_core.precision.PRECISIONS
     seed: int = 0
 
 
@@ -62,22 +63,22 @@ class ProbeErrors:
 class Probe(nn.Module):
     """A ConvDecoder on standardised features (mean/std of the training features are buffers)."""
 
-    def __init__(self, feat_dim: int, depth: int, channels_last: bool = False):
+    def __init__(self, feat_dim: int, depth: int, precision: str = "fp32"):
+        """``precision``: a resolved precision of :mod:`tpc_core.precision` (layout and autocast)."""
         super().__init__()
         self.feat_dim, self.depth = feat_dim, depth
         self.decoder = ConvDecoder(feat_dim, depth)
         self.register_buffer("feat_mean", torch.zeros(feat_dim))
         self.register_buffer("feat_std", torch.ones(feat_dim))
-        self.channels_last = channels_last
-        self.decoder.channels_last = channels_last
-        if channels_last:
+        self.precision = Precision(precision)
+        self.channels_last = self.precision.channels_last
+        self.decoder.channels_last = self.channels_last
+        if self.channels_last:
             self.to(memory_format=torch.channels_last)
 
     def autocast(self) -> contextlib.AbstractContextManager:
-        """bf16 autocast when built for bf16 (channels_last), as the world model's conv nets."""
-        if not self.channels_last:
-            return contextlib.nullcontext()
-        return torch.autocast(self.feat_mean.device.type, dtype=torch.bfloat16)
+        """bf16 autocast where the precision is bf16-conv, as the world model's conv nets."""
+        return self.precision.autocast(self.feat_mean.device.type)
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         """(M, F) features -> (M, 3, 64, 64) image in [-0.5, 0.5] scale (unclamped)."""
@@ -112,11 +113,12 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
     """Fit a probe to reconstruct ``frames (..., 64, 64, 3)`` from detached ``features (..., F)`` by MSE
     (the Gaussian log-likelihood of Dreamer's decoder up to constants). Returns the probe and fit info.
 
-    ``default_depth``/``default_precision`` (the checkpoint's) apply where the settings say 0/auto.
+    ``default_depth``/``default_precision`` (the checkpoint's) apply where the settings say 0/auto; ``auto``
+    is resolved on this machine as training resolves it (:func:`tpc_core.precision.resolve`).
     """
     f, x, _ = _flat(features, frames)
-    precision = default_precision if settings.precision == "auto" else settings.precision
-    channels_last = precision != "fp32"
+    precision = resolve(default_precision if settings.precision == "auto" else settings.precision)
+    channels_last = Precision(precision).channels_last
     if len(f) < 2:
         raise ValueError("a probe needs at least 2 frames to fit")
     if settings.epochs < 1 or settings.batch < 1 or settings.max_frames < 2:
@@ -128,7 +130,7 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
     gen = torch.Generator().manual_seed(settings.seed)
     with torch.random.fork_rng():
         torch.manual_seed(settings.seed)
-        probe = Probe(f.shape[-1], settings.depth or default_depth, channels_last)
+        probe = Probe(f.shape[-1], settings.depth or default_depth, precision)
     feats = torch.as_tensor(f, dtype=torch.float32)
     probe.feat_mean.copy_(feats.mean(0))
     probe.feat_std.copy_(feats.std(0).clamp_min(1e-6) if len(f) > 1 else torch.ones(f.shape[-1]))
@@ -211,15 +213,17 @@ def save_probe(path: str | os.PathLike, probe: Probe, meta: dict[str, Any]) -> P
     path = Path(path)
     tensors = {k: v.detach().float().contiguous() for k, v in probe.state_dict().items()}
     strings = {"format": PROBE_FORMAT, "version": str(PROBE_VERSION), "feat_dim": str(probe.feat_dim),
-               "depth": str(probe.depth), "channels_last": str(int(probe.channels_last)), "meta": json.dumps(meta)}
+               "depth": str(probe.depth), "channels_last": str(int(probe.channels_last)),
+               "precision": probe.precision.name, "meta": json.dumps(meta)}
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=strings)
     os.replace(tmp, path)
     return path
 
 
-def load_probe(path: str | os.PathLike) -> tuple[Probe, dict[str, Any]]:
-    """Read a probe file; a missing, corrupt or foreign file raises :class:`CheckpointError`."""
+def load_probe(path: str | os.PathLike, precision: str = "auto") -> tuple[Probe, dict[str, Any]]:
+    """Read a probe file; a missing, corrupt or foreign file raises :class:`CheckpointError`. The probe decodes
+    in ``precision`` (default ``auto``: the fastest on this machine; the fitted one is in ``meta["fit"]``)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such probe file")
@@ -229,7 +233,7 @@ def load_probe(path: str | os.PathLike) -> tuple[Probe, dict[str, Any]]:
             tensors = {k: f.get_tensor(k) for k in f.keys()}
         if strings.get("format") != PROBE_FORMAT or strings.get("version") != str(PROBE_VERSION):
             raise CheckpointError(f"{path}: not a {PROBE_FORMAT} v{PROBE_VERSION} file")
-        probe = Probe(int(strings["feat_dim"]), int(strings["depth"]), bool(int(strings["channels_last"])))
+        probe = Probe(int(strings["feat_dim"]), int(strings["depth"]), resolve(precision))
         probe.load_state_dict(tensors, strict=True)
         meta = json.loads(strings["meta"])
     except (SafetensorError, OSError, RuntimeError, ValueError, KeyError) as e:

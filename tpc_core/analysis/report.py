@@ -196,7 +196,7 @@ def fitted_probe(checkpoint: str | os.PathLike, agent: Agent, rollout: Rollout, 
     lat = rollout.latents
     feats = lat.features(settings.feature)
     probe, info = fit_probe(feats[fit_episodes], rollout.frames[fit_episodes], settings,
-                            default_depth=agent.cfg.model.depth, default_precision=agent.cfg.train.precision,
+                            default_depth=agent.cfg.model.depth, default_precision=agent.precision.name,
                             progress=progress)
     test = rollout.frames[test_episodes], rollout.masks[test_episodes]
     errors = probe_errors(probe, feats[test_episodes], *test)

@@ -1,0 +1,141 @@
+"""train.precision: ``auto`` chosen by the hardware, validated values, equal numbers on the fast path, and a
+resumed run that keeps its precision."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from tpc_core import checkpoint, precision
+from tpc_core.agent import Agent
+from tpc_core.config import make_config
+from tpc_core.precision import CpuInfo
+from tpc_core.train import CHECKPOINT, train
+
+AVX2 = CpuInfo("AMD EPYC (test)", frozenset({"avx", "avx2", "fma"}))
+AMX = CpuInfo("Intel Xeon Sapphire Rapids (test)", frozenset({"avx2", "avx512f", "avx512_bf16", "amx_bf16"}))
+
+
+@pytest.fixture
+def machine(monkeypatch, tmp_path):
+    """A fake CPU (flags) with fake probe timings; returns a function that sets both and counts probes."""
+    monkeypatch.setenv("TPC_CACHE_DIR", str(tmp_path / "cache"))
+    probes: list[str] = []
+
+    def set_machine(info: CpuInfo, seconds: dict[str, float]) -> list[str]:
+        monkeypatch.setattr(precision, "cpu_info", lambda: info)
+
+        def fake_probe(name: str, **_) -> float:
+            probes.append(name)
+            return seconds[name]
+
+        monkeypatch.setattr(precision, "probe_seconds", fake_probe)
+        return probes
+
+    return set_machine
+
+
+def test_cpu_flags_are_read_from_proc_cpuinfo(tmp_path):
+    text = "processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu avx2 amx_bf16 amx_tile\n\nprocessor\t: 1\n"
+    (tmp_path / "cpuinfo").write_text(text)
+    info = precision.cpu_info(str(tmp_path / "cpuinfo"))
+    assert info.model == "Test CPU 9000" and info.native_bf16 and "avx2" in info.flags
+    assert not precision.cpu_info(str(tmp_path / "missing")).native_bf16
+
+
+def test_auto_is_fp32_where_bf16_is_not_native_even_if_bf16_measured_faster(machine):
+    probes = machine(AVX2, {"fp32": 1.0, "fp32-cl": 0.99, "bf16-conv": 0.1})
+    assert precision.resolve("auto") == "fp32"  # channels_last not faster by the 5% margin
+    assert "bf16-conv" not in probes  # never a candidate without native bf16
+
+
+def test_auto_takes_channels_last_where_it_is_faster(machine):
+    machine(AVX2, {"fp32": 1.0, "fp32-cl": 0.6})
+    assert precision.resolve("auto") == "fp32-cl"
+
+
+def test_auto_is_bf16_conv_where_bf16_is_native(machine):
+    machine(AMX, {"fp32": 1.0, "fp32-cl": 0.6, "bf16-conv": 0.3})
+    assert precision.resolve("auto") == "bf16-conv"
+    assert precision.resolve("auto", "cuda") == "fp32"  # on a GPU: the paper's fp32
+
+
+def test_auto_is_cached_per_machine(machine, tmp_path):
+    probes = machine(AVX2, {"fp32": 1.0, "fp32-cl": 0.6})
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2  # from the cache: no second probe
+    record = next(iter(json.loads((tmp_path / "cache" / "precision.json").read_text()).values()))
+    assert record["choice"] == "fp32-cl" and record["seconds"] == {"fp32": 1.0, "fp32-cl": 0.6}
+    machine(AMX, {"fp32": 1.0, "fp32-cl": 0.6, "bf16-conv": 0.3})  # another machine: its own entry
+    assert precision.resolve("auto") == "bf16-conv" and len(probes) == 5
+
+
+def test_the_real_probe_is_short_and_picks_a_candidate(tmp_path, monkeypatch):
+    monkeypatch.setenv("TPC_CACHE_DIR", str(tmp_path))
+    record = precision.measure()
+    assert record["choice"] in precision.candidates(precision.cpu_info())
+    assert sum(record["seconds"].values()) < 5
+
+
+def test_an_unknown_precision_is_a_clear_error_naming_the_valid_ones():
+    with pytest.raises(ValueError, match=r"train.precision must be one of auto, fp32, fp32-cl, bf16-conv; "
+                                         r"got 'bf16conv'"):
+        make_config("debug", "tpc", train={"precision": "bf16conv"})
+    with pytest.raises(ValueError, match="train.precision"):
+        Agent(make_config("debug", "tpc"), 1, device="cpu", precision="fp16")
+
+
+def test_presets_default_to_auto():
+    assert make_config("cpu", "tpc").train.precision == "auto"
+    assert make_config("paper", "tpc").train.precision == "auto"
+
+
+def _loss_and_grads(name: str, method: str) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    torch.manual_seed(0)
+    cfg = make_config("debug", method)
+    agent = Agent(cfg, 1, device="cpu", precision=name)
+    g = torch.Generator().manual_seed(1)
+    batch = {"obs": torch.randint(0, 256, (4, 8, 64, 64, 3), dtype=torch.uint8, generator=g),
+             "action": torch.rand(4, 8, 1, generator=g) * 2 - 1, "reward": torch.rand(4, 8, generator=g)}
+    torch.manual_seed(2)  # the same smoothing and target noise on both paths
+    loss, _, _ = agent.model_loss(batch)
+    loss.backward()
+    return loss.detach(), [p.grad for p in agent.wm.parameters()]
+
+
+@pytest.mark.parametrize("method", ["tpc", "dreamer"])
+def test_the_channels_last_path_gives_the_plain_paths_loss_and_gradients(method):
+    plain_loss, plain = _loss_and_grads("fp32", method)
+    fast_loss, fast = _loss_and_grads("fp32-cl", method)
+    torch.testing.assert_close(fast_loss, plain_loss, rtol=1e-5, atol=1e-5)
+    assert len(fast) == len(plain)
+    for a, b in zip(fast, plain, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_a_resumed_run_keeps_its_precision_unless_told_otherwise(tmp_path):
+    out = tmp_path / "run"
+    train(make_config("debug", "tpc", train={"steps": 80, "precision": "fp32-cl"}), out, progress=False,
+          tensorboard=False)
+    assert checkpoint.read_card(out / CHECKPOINT)["precision"] == "fp32-cl"
+    # resumed with the preset's value ("auto"): the precision it started with
+    card = train(make_config("debug", "tpc", train={"steps": 120, "precision": "auto"}), out, progress=False,
+                 tensorboard=False)
+    assert card["precision"] == "fp32-cl" and card["env_steps"] == 120
+    starts = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if '"event"' in x]
+    assert [s["precision"] for s in starts] == ["fp32-cl", "fp32-cl"]
+    assert starts[1]["precision_config"] == "auto" and starts[0]["cpu"]
+    # told otherwise: the named precision
+    card = train(make_config("debug", "tpc", train={"steps": 160, "precision": "fp32"}), out, progress=False,
+                 tensorboard=False)
+    assert card["precision"] == "fp32"
+    assert checkpoint.load(out / CHECKPOINT, resume=True)[0].precision.name == "fp32"
+
+
+def test_a_checkpoint_from_before_auto_resumes_in_its_stored_precision():
+    cfg = make_config("debug", "tpc", train={"precision": "bf16-conv"})
+    assert checkpoint.run_precision({}, cfg) == "bf16-conv"
+    assert checkpoint.run_precision({"precision": "fp32-cl"}, make_config("debug", "tpc")) == "fp32-cl"
+    assert checkpoint.run_precision({}, make_config("debug", "tpc", train={"precision": "auto"})) == "auto"

@@ -79,42 +79,6 @@ def test_flags_override_every_field_and_help_explains_them():
     assert res.returncode == 2 and "train.batch must be >= 2" in res.stderr
 
 
-def test_shipped_set_script_trains_two_runs_at_once_exports_and_skips_done(tmp_path):
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parent.parent / "scripts" / "train_shipped.py"
-    names = ["tpc_cartpole_none_s0", "spc_cartpole_none_s0", "tpc_cartpole_random_wm_s0"]
-    cmd = [sys.executable, str(script), "--preset", "debug", "--steps", "120", "--jobs", "2", "--only", *names,
-           "--runs-dir", str(tmp_path / "runs"), "--checkpoints", str(tmp_path / "ck"), "--wm-updates", "3",
-           "--shared-episodes", "2", "--shared-random-episodes", "1"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stdout + res.stderr
-    for name, method in zip(names[:2], ["tpc", "spc"], strict=True):
-        card = checkpoint.read_card(tmp_path / "ck" / f"{name}.safetensors")
-        assert card["method"] == method and card["env_steps"] == 120
-        assert card["config"]["train"]["threads"] >= 1
-        assert card["config"]["objective"]["negatives"] == "step"  # pinned: the set's InfoNCE candidates
-    # the world-model-only run trained on the shared episodes (2 policy + 1 random, re-rendered), no actor updates
-    wm = checkpoint.read_card(tmp_path / "ck" / f"{names[2]}.safetensors")
-    prov = wm["replay_provenance"]
-    assert prov["rendered_with"] == "random" and prov["acted_on"] == "none" and len(prov["returns"]) == 3
-    assert wm["background"] == "random" and wm["updates"] == 3 and wm["env_steps"] == 4 * 40
-    shared = Replay(tmp_path / "runs" / "shared" / "cartpole_random")
-    assert len(shared) == 3
-    a, b = shared.episodes[0], shared.episodes[1]
-    background = ~a["mask"][5] & ~b["mask"][5]
-    assert background.mean() > 0.5 and not np.array_equal(a["obs"][5][background], b["obs"][5][background])
-    log = (tmp_path / "runs" / "progress.log").read_text()
-    assert log.count("start ") == 3 and log.count("done ") == 3
-    assert log.index("done tpc_cartpole_none_s0") < log.index("start tpc_cartpole_random_wm_s0")
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0 and again.stdout.count("skip ") == 3
-    bad = subprocess.run([*cmd[:2], "--jobs", "0"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--jobs" in bad.stderr
-    bad = subprocess.run([*cmd[:2], "--threads", "0"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--threads" in bad.stderr
-
-
 def test_a_run_started_before_a_new_config_field_still_resumes():
     """A stored config without a field added later counts as that field's default; another value does not."""
     from tpc_core.config import to_dict

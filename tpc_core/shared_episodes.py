@@ -1,14 +1,14 @@
 """Collect one shared set of episodes for world-model-only training, seen under another background.
 
-    python scripts/shared_episodes.py checkpoints/tpc_cartpole_none_s0.safetensors --background random \
+    python -m tpc_core.shared_episodes checkpoints/tpc_cartpole_none_s0.safetensors --background random \
         --episodes 30 --random-episodes 5 --out runs/shipped/shared/cartpole_random
 
 The checkpoint's policy acts (with its exploration noise) on its own background, so the episodes cover the
 states a trained agent visits (the swing-up, not only a hanging pole); the physics state of every step is
 recorded and re-rendered under ``--background``, with a different background draw for every episode.
 ``--random-episodes`` adds uniform-random-action episodes. The folder is a replay (``episode_*.npz``) plus
-``provenance.json``; ``scripts/train_shipped.py`` trains the random-background world models of the shipped
-set on it (paper section 5.4: the probe demonstration), every method on the same episodes.
+``provenance.json``; a sweep run with a ``replay`` table (:mod:`tpc_core.sweep`) trains a world model on it
+(paper section 5.4: the probe demonstration), every method on the same episodes.
 """
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from tpc_core import load_agent
-from tpc_core.analysis.rollouts import rerender
-from tpc_core.envs import BACKGROUNDS
-from tpc_core.replay import Replay
-from tpc_core.rollout import env_from_config, run_episode
+from .analysis.rollouts import rerender
+from .checkpoint import load_agent
+from .envs import BACKGROUNDS
+from .replay import Replay
+from .rollout import env_from_config, run_episode
 
 PROVENANCE = "provenance.json"
 

@@ -1,0 +1,202 @@
+"""Sweeps through a real Ray (never mocked), each inside a loopback-only network namespace: a debug sweep of 4
+runs exports 4 checkpoints and is skipped when started again; a run killed mid-way resumes; two Ray nodes on this
+machine both take runs; a bad sweep file is a clear error before anything runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from tpc_core import checkpoint
+from tpc_core.sweep import SweepError, load_sweep
+
+pytestmark = pytest.mark.slow
+RAY = str(Path(sys.executable).with_name("ray"))
+NETNS = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-r", "-n"]
+
+
+@pytest.fixture(autouse=True)
+def _stop_ray():
+    """Ray's own processes are stopped at the end of every test, whatever happened."""
+    yield
+    subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+
+
+def _sweep_file(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
+    head = f'[sweep]\nruns_dir = "{tmp_path}/runs"\nexport_dir = "{tmp_path}/ck"\nthreads = 1\n\n'
+    path = tmp_path / name
+    path.write_text(head + body)
+    return path
+
+
+def _in_netns(script: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    """``script`` (sh) inside a new network namespace whose only interface is the loopback."""
+    return subprocess.run([*NETNS, "sh", "-c", f"ip link set lo up; {script}"], capture_output=True, text=True,
+                          timeout=timeout, cwd=Path(__file__).resolve().parent.parent)
+
+
+GRID = """
+[defaults]
+preset = "debug"
+steps = 120
+
+[[grid]]
+name = "{method}_s{seed}"
+method = ["tpc", "spc"]
+seed = [0, 1]
+"""
+
+
+def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when_run_again(tmp_path):
+    path = _sweep_file(tmp_path, GRID)
+    res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path}")
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    assert "sweep s: 4 of 4 runs exported" in res.stdout
+    for method in ("tpc", "spc"):
+        for seed in (0, 1):
+            card = checkpoint.read_card(tmp_path / "ck" / f"{method}_s{seed}.safetensors")
+            assert (card["method"], card["seed"], card["env_steps"]) == (method, seed, 120)
+            assert card["command"].startswith("python -m tpc_core.train --preset debug --method " + method)
+            assert (tmp_path / "runs" / f"{method}_s{seed}.log").is_file()
+    # the live table (a snapshot per state change off a terminal): every run, its steps and its state
+    assert "env steps" in res.stderr and "120/120" in res.stderr and "done" in res.stderr
+    tick = time.time()
+    again = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path)], capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0 and "nothing to do" in again.stderr and again.stderr.count("skipped") == 4
+    assert time.time() - tick < 60  # no Ray started, no run retrained
+
+
+def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
+    path = _sweep_file(tmp_path, '[[run]]\nname = "long"\npreset = "debug"\nsteps = 600\n')
+    metrics = tmp_path / "runs" / "long" / "metrics.jsonl"
+    proc = subprocess.Popen([*NETNS, "sh", "-c", f'ip link set lo up; exec {sys.executable} -m tpc_core.sweep {path}'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            ck = tmp_path / "runs" / "long" / "checkpoint.safetensors"
+            if ck.exists() and checkpoint.read_card(ck)["env_steps"] >= 160:
+                break
+            time.sleep(1)
+        else:
+            pytest.fail("the run never wrote a checkpoint")
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    stopped_at = checkpoint.read_card(tmp_path / "runs" / "long" / "checkpoint.safetensors")["env_steps"]
+    assert 160 <= stopped_at < 600 and not (tmp_path / "ck" / "long.safetensors").exists()
+    time.sleep(3)  # the killed training process is gone with its Ray worker: nothing writes any more
+    size = metrics.stat().st_size
+    time.sleep(3)
+    assert metrics.stat().st_size == size
+    res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path}")
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    assert checkpoint.read_card(tmp_path / "ck" / "long.safetensors")["env_steps"] == 600
+    starts = [json.loads(x) for x in metrics.read_text().splitlines() if '"event": "start"' in x]
+    assert len(starts) == 2 and starts[0]["env_steps"] == 0 and starts[1]["env_steps"] >= stopped_at
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+WM_RUN = """
+[[run]]
+name = "tpc_random_wm"
+preset = "debug"
+background = "random"
+replay = { policy = "tpc_s0", episodes = 2, random_episodes = 1, updates = 3 }
+"""
+
+
+def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path):
+    """Also: a world-model-only run waits for the policy run whose episodes it trains on."""
+    path = _sweep_file(tmp_path, GRID.replace('seed = [0, 1]', 'seed = [0]') + WM_RUN)
+    port = _free_port()
+    second = Path(tempfile.mkdtemp(prefix="rn2-", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+    # every process of this test cluster in one auth mode (Ray >= 2.59 turns token auth on for a head that finds
+    # a token file, which an earlier local Ray may have written); nothing but the loopback reaches it here
+    script = ("export RAY_AUTH_MODE=disabled; "
+              f"{RAY} start --head --port={port} --num-cpus=1 --include-dashboard=false --disable-usage-stats && "
+              f"{RAY} start --address=127.0.0.1:{port} --num-cpus=1 --temp-dir={second} --disable-usage-stats && "
+              f"{sys.executable} -m tpc_core.sweep {path} --address 127.0.0.1:{port}; rc=$?; "
+              f"{RAY} stop --force >/dev/null 2>&1; exit $rc")
+    try:
+        res = _in_netns(script)
+    finally:
+        shutil.rmtree(second, ignore_errors=True)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    nodes = {line.split("(node ")[1].split()[0] for line in res.stderr.splitlines() if line.startswith("done ")}
+    assert len(nodes) == 2, res.stderr[-3000:]
+    assert {p.name for p in (tmp_path / "ck").iterdir()} == {"tpc_s0.safetensors", "spc_s0.safetensors",
+                                                              "tpc_random_wm.safetensors"}
+    order = [line.split()[1] for line in res.stderr.splitlines() if line.startswith("done ")]
+    assert order.index("tpc_s0") < order.index("tpc_random_wm")
+    # trained on the shared episodes (2 policy + 1 random, re-rendered under the random background), model only
+    wm = checkpoint.read_card(tmp_path / "ck" / "tpc_random_wm.safetensors")
+    prov = wm["replay_provenance"]
+    assert prov["rendered_with"] == "random" and prov["acted_on"] == "none" and len(prov["returns"]) == 3
+    assert wm["background"] == "random" and wm["updates"] == 3 and wm["env_steps"] == 4 * 40
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[[run]]\nname = "a"\n"model.dept" = 8\n', "unknown field 'model.dept'"),
+    ('[[run]]\nname = "a"\ndepth = 8\n', "unknown field 'depth' (did you mean 'model.depth'?)"),
+    ('[[run]]\nname = "a"\nmethod = "tpcc"\n', "unknown method 'tpcc'"),
+    ('[[run]]\nname = "a"\ntask = "cartpole_swingupp"\n', "unknown task 'cartpole_swingupp'"),
+    ('[[run]]\nname = "a"\nbackground = "videos"\n', "unknown background 'videos'"),
+    ('[[run]]\nname = "a"\n"train.precision" = "bf16"\n', "train.precision must be one of"),
+    ('[[run]]\nname = "a"\n"model.depth" = "deep"\n', "model.depth must be a int"),
+    ('[[run]]\nname = "a"\n[[run]]\nname = "a"\n', "run names used twice: a"),
+    ('[[grid]]\nname = "{method}_{lr}"\nmethod = ["tpc"]\n', "uses {lr}, which this run does not set"),
+    ('[[run]]\nname = "a"\nreplay = { policy = "x", episode = 3 }\n', "unknown replay fields ['episode']"),
+    ('[sweeps]\n', "unknown tables ['sweeps']"),
+    ("", "no runs"),
+])
+def test_a_bad_sweep_file_is_a_clear_error_naming_the_field_before_anything_runs(tmp_path, body, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[sweep]\nruns_dir = "{tmp_path}/runs"\n' + body if not body.startswith("[sweep") else body)
+    with pytest.raises(SweepError, match=None) as err:
+        load_sweep(path)
+    assert message in str(err.value) and str(path) in str(err.value)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_cli_reports_a_bad_sweep_file_and_unknown_runs(tmp_path):
+    path = _sweep_file(tmp_path, '[[run]]\nname = "a"\nmethod = "dremer"\n')
+    res = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 2 and "unknown method 'dremer'" in res.stderr
+    path = _sweep_file(tmp_path, GRID)
+    res = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path), "--only", "zzz"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "unknown runs ['zzz']" in res.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_shipped_sweep_files_are_valid_and_name_the_shipped_set():
+    root = Path(__file__).resolve().parent.parent
+    shipped = load_sweep(root / "sweeps" / "shipped.toml")
+    names = {r.name for r in shipped.runs}
+    on_disk = {p.stem for p in (root / "checkpoints").glob("*.safetensors") if ".probe-" not in p.name}
+    assert names == on_disk
+    wm = [r for r in shipped.runs if r.replay is not None]
+    assert len(wm) == 3 and all(r.after == ("tpc_cartpole_none_s0",) for r in wm)
+    for path in sorted((root / "sweeps").glob("*.toml")):
+        assert load_sweep(path).runs, path
+    assert shutil.which("unshare"), "the sweep tests run Ray inside `unshare -n` (util-linux)"

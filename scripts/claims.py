@@ -1,7 +1,7 @@
 """The paper's four claims, measured on the shipped checkpoints (README "Claims at CPU scale").
 
     python scripts/claims.py                      # print the table
-    python scripts/claims.py --readme README.md   # also rewrite the <!-- claims:begin/end --> block
+    python scripts/claims.py --readme docs/RESULTS.md   # also rewrite the <!-- claims:begin/end --> block
 
 (a) standard background: TPC's return within 20% of Dreamer's at the same budget;
 (b) natural video: TPC's return above Dreamer's by a clear margin (at least 20% higher, evaluated on the

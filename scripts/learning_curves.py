@@ -3,7 +3,7 @@
     python scripts/learning_curves.py runs/shipped/tpc_cartpole_none_s0 runs/seeds/tpc_cartpole_none_s1 \
         --target 250 --out assets/curves/tpc_cartpole_none.png
     python scripts/learning_curves.py checkpoints/tpc_cartpole_none_s0.safetensors checkpoints/seeds/*.safetensors \
-        --target 250 --out assets/curves/tpc_cartpole_none_cpu.png --readme README.md --name tpc_cartpole_none
+        --target 250 --out assets/curves/tpc_cartpole_none_cpu.png --readme docs/RESULTS.md --name tpc_cartpole_none
 
 Each argument is a run folder (its ``checkpoint.safetensors``) or a checkpoint file. Every number printed
 comes from the cards the training runs wrote; nothing is typed in by hand.

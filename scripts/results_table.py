@@ -1,6 +1,6 @@
-"""Regenerate README's results table from the training cards of the checkpoints in checkpoints/.
+"""Regenerate the results table (docs/RESULTS.md) from the training cards of the checkpoints in checkpoints/.
 
-    python scripts/results_table.py            # rewrite the table between the markers in README.md
+    python scripts/results_table.py            # rewrite the table between the markers in docs/RESULTS.md
     python scripts/results_table.py --print    # print it only
 
 Every number comes from a card (written by the training run itself) or, in the "final policy" column, from
@@ -59,7 +59,8 @@ def table(folder: Path, results: dict[str, dict] | None = None) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
-    p.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    p.add_argument("--readme", type=Path, default=ROOT / "docs" / "RESULTS.md",
+                   help="The markdown file whose results block is rewritten.")
     p.add_argument("--print", action="store_true", help="Print the table instead of rewriting README.")
     args = p.parse_args()
     text = table(args.checkpoints)

@@ -177,7 +177,7 @@ def test_train_step_with_entropy_bonus_logs_it():
 
 
 def test_preprocess_values_and_channels_last_layout():
-    """[-0.5, 0.5] pixels as REFERENCE.md gives them, laid out so the conv input needs no further copy."""
+    """[-0.5, 0.5] pixels as docs/MODEL.md gives them, laid out so the conv input needs no further copy."""
     from tpc_core.nets import ConvEncoder, preprocess
 
     obs = torch.randint(0, 256, (4, 3, 64, 64, 3), dtype=torch.uint8).transpose(0, 1)  # (T, B) view, as in a batch

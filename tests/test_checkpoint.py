@@ -117,3 +117,50 @@ def test_foreign_and_mismatched_files(tmp_path):
     save_file(tensors, str(tmp_path / "field.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
     with pytest.raises(CheckpointError, match="bogus"):
         checkpoint.load_agent(tmp_path / "field.safetensors")
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"model": {"depth": 100_000, "deter_dim": 10**6}}, "model.deter_dim"),
+    ({"model": {"depth": 100_000}}, "model.depth"),
+    ({"objective": {"name": "not_an_objective"}}, "objective.name"),
+    ({"train": {"precision": "bf16conv"}}, "train.precision"),
+    ({"env": {"task": "humanoid_run"}}, "env.task"),
+    ({"model": {"units": -5}}, "model.units"),
+    ({"behavior": {"gamma": float("nan")}}, "behavior.gamma"),
+    ({"objective": {"scales": {"tpc": 1.0}}}, "objective.scales"),
+])
+def test_a_crafted_config_is_a_checkpoint_error_naming_the_field_before_anything_is_built(tmp_path, monkeypatch,
+                                                                                          change, field):
+    path = checkpoint.save(tmp_path / "a.safetensors", _agent(), {})
+    meta, tensors = checkpoint.read(path)
+    cfg = json.loads(meta["config"])
+    for section, values in change.items():
+        cfg[section].update(values)
+    crafted = tmp_path / "crafted.safetensors"
+    save_file(tensors, str(crafted), metadata={**meta, "config": json.dumps(cfg)})
+
+    def never(*args, **kwargs):
+        raise AssertionError("an agent was built from an invalid config")
+
+    monkeypatch.setattr(checkpoint, "Agent", never)
+    with pytest.raises(CheckpointError, match=field.replace(".", r"\.")):
+        checkpoint.load_agent(crafted)
+
+
+def test_a_crafted_action_dim_is_a_checkpoint_error(tmp_path):
+    path = checkpoint.save(tmp_path / "a.safetensors", _agent(), {})
+    meta, tensors = checkpoint.read(path)
+    for bad in ("-3", "100000"):
+        save_file(tensors, str(tmp_path / "ad.safetensors"), metadata={**meta, "action_dim": bad})
+        with pytest.raises(CheckpointError, match=f"action_dim must be from 1 to 64; got {bad}"):
+            checkpoint.load_agent(tmp_path / "ad.safetensors")
+
+
+def test_the_config_lists_agree_with_the_envs_and_objectives():
+    from tpc_core.config import BACKGROUND_NAMES, OBJECTIVE_NAMES, OBJECTIVE_TERMS, make_config
+    from tpc_core.envs import BACKGROUNDS
+    from tpc_core.objectives import OBJECTIVES
+
+    assert tuple(BACKGROUNDS) == BACKGROUND_NAMES and tuple(OBJECTIVES) == OBJECTIVE_NAMES
+    for method in ("tpc", "dreamer", "cvrl"):
+        assert set(make_config("debug", method).objective.scales) == OBJECTIVE_TERMS[method]

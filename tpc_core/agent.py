@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from . import behavior
-from .config import Config, check_shapes
+from .config import Config, validate
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
 from .precision import Precision, resolve
@@ -119,11 +119,7 @@ class Agent(nn.Module):
         super().__init__()
         self.cfg, self.action_dim = cfg, action_dim
         m, t = cfg.model, cfg.train
-        if m.init not in ("glorot", "torch"):
-            raise ValueError(f"model.init must be glorot or torch, got {m.init!r}")
-        if cfg.behavior.collect not in ("mode", "sample"):
-            raise ValueError(f"behavior.collect must be mode or sample, got {cfg.behavior.collect!r}")
-        check_shapes(cfg)
+        validate(cfg)
         device = resolve_device(t.device) if device is None else torch.device(device)
         self.precision = Precision(resolve(cfg.train.precision if precision is None else precision, device))
         self.wm = WorldModel(cfg, action_dim, self.precision)

@@ -19,11 +19,12 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from .agent import Agent
-from .config import Config, from_dict, to_dict
+from .config import Config, from_dict, to_dict, validate
 from .precision import RESOLVED
 
 FORMAT = "tpc-checkpoint"
 VERSION = 1
+MAX_ACTION_DIM = 64  # the largest DMC action space is 38 (humanoid_CMU); the project's tasks have <= 6
 
 
 class CheckpointError(ValueError):
@@ -136,6 +137,13 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
         action_dim = int(meta["action_dim"])
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
+    # checked before anything is allocated: a crafted config must not take the machine's memory
+    try:
+        validate(cfg)
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: the stored config is invalid: {e}") from None
+    if not 1 <= action_dim <= MAX_ACTION_DIM:
+        raise CheckpointError(f"{path}: the stored action_dim must be from 1 to {MAX_ACTION_DIM}; got {action_dim}")
     if precision is None:
         precision = run_precision(card, cfg) if resume else "auto"
     agent = Agent(cfg, action_dim, device=device, precision=precision)

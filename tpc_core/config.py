@@ -14,6 +14,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from .precision import PRECISIONS
 from .precision import validate as validate_precision
 
 
@@ -39,7 +40,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """World model and behaviour networks (REFERENCE.md section 1)."""
+    """World model and behaviour networks (docs/MODEL.md, "The TPC model")."""
 
     code_dim: int = _f(30, "Size of the latent code s_t (TPC: deterministic E(o_t); Dreamer: stochastic state).")
     deter_dim: int = _f(200, "GRU units of the RSSM (deterministic state h_t).")
@@ -170,30 +171,17 @@ def _paper() -> Config:
 
 
 def _cpu() -> Config:
-    """The default on 2 CPU cores: 100k env steps of cartpole in about an hour.
+    """The default on 2 CPU cores: 100k env steps of cartpole in about an hour (docs/RESULTS.md, Speed).
 
-    Measured on the 2-core machines (``python scripts/bench_agent.py``, REFERENCE.md section 4):
-    - ``train.precision = auto`` (:mod:`tpc_core.precision`): bf16 autocast + channels_last on the conv nets
-      only where bf16 is native (AMX: 0.38 s per TPC update against 0.57 s in fp32), fp32 with channels_last
-      conv nets where that is faster (AVX512 without bf16: ~1.7x faster convolutions), else plain fp32.
-    - conv depth 16 and 200-unit heads: depth 32 costs ~1.5x per update, 400-unit heads ~2x.
-    - batch 32 x 32 and imagination from 256 sampled start states instead of all B*T.
-    - 70 updates per episode: 100k env steps of cartpole in 55 min alone (seed 3 of this preset, 2 threads).
-      The paper's 100 per episode took 77 min and learned no more (README "Trade-off").
-    - actor entropy bonus 0.01 (not in the paper; DreamerV2's): without it the actor optimises an untrained
-      model and saturates within 70-140 updates (std 5 -> 0.1-0.2, |mean| 4.5 of 5, gradient norm 2 -> 0.03),
-      collects constant-push episodes (return ~73) and stays stuck for ~30k env steps. Measured on seed 0 at
-      7k-8k env steps: bonus 0.001 still saturates (|mean| 4.2, std 0.38); 0.01 keeps |mean| ~1.9, std 0.7-1.3,
-      gradient norm 3-4 and returns 198/138. The authors' 1,000-2,000 model-only warm-up updates
-      (``train.pretrain_updates``) avoided it on 1 of 3 tries only.
+    - ``train.precision = auto`` (:mod:`tpc_core.precision`): the fastest precision of this machine.
+    - conv depth 16, 200-unit heads, batch 32 x 32, imagination from 256 sampled start states, 70 updates per
+      episode: sized so that an update fits the 2-core budget.
+    - actor entropy bonus 0.01 (not in the paper; DreamerV2's): without it the actor saturates on the untrained
+      model within the first updates and collects constant-push episodes for ~30k env steps.
     - InfoNCE candidates from the whole batch (``objective.negatives = "batch"``, K = B*T; not the paper's
-      eq. 4, whose K = B other sequences at the same step; ``--objective.negatives step`` restores it). At
-      B = 32 the paper's candidates differ grossly: the tpc term nears its log 32 bound while the latent keeps
-      little of the pole's angular velocity (state-probe R^2 0.47) and the prior's std falls to 0.07. With the
-      whole batch as candidates the prior must tell neighbouring steps apart: over seeds 0-2 the final policies
-      return 239 / 199 / 206 (10 episodes each) against 160 / 150 / 114 with the paper's (seed 3, batch only:
-      88), the probe's R^2 is 0.68, and an update costs about the same (``scripts/bench_agent.py --negatives
-      step batch``). The paper's own K = 250 would cost ~8x the update here. README "Harder InfoNCE negatives".
+      eq. 4, K = B; ``--objective.negatives step`` restores it): at B = 32 the paper's candidates are too easy.
+
+    The measurements behind each choice, and the alternatives tried: docs/EXPERIMENTS.md, "The cpu preset".
     """
     return Config(
         preset="cpu",
@@ -239,20 +227,108 @@ def replace(obj: Any, **changes: Any) -> Any:
 
 #: InfoNCE candidate sets (``objective.negatives``; see :func:`tpc_core.objectives.gaussian_nce`).
 NEGATIVES = ("step", "batch")
+#: DMC tasks by name: (domain, task) of dm_control's suite (the envs build them; listed here so that a config
+#: is checked without importing MuJoCo).
+TASKS: dict[str, tuple[str, str]] = {
+    "cartpole_swingup": ("cartpole", "swingup"),
+    "cheetah_run": ("cheetah", "run"),
+    "walker_run": ("walker", "run"),
+    "pendulum_swingup": ("pendulum", "swingup"),
+    "hopper_hop": ("hopper", "hop"),
+    "cup_catch": ("ball_in_cup", "catch"),
+    "cartpole_balance": ("cartpole", "balance"),
+}
+BACKGROUND_NAMES = ("none", "video", "random", "motion")
+MASK_MODES = ("segmentation", "color_key")
+OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl")
+#: The terms each objective family returns (``objective.scales`` must name exactly these).
+OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"recon", "kl", "reward"},
+                   "cvrl": {"contrastive", "kl", "reward"}}
+#: Enumerated fields and their values.
+CHOICES: dict[str, tuple[str, ...]] = {
+    "env.task": tuple(TASKS), "env.background": BACKGROUND_NAMES, "env.mask_mode": MASK_MODES,
+    "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
+    "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
+    "behavior.collect": ("mode", "sample"), "train.precision": PRECISIONS,
+}
+#: Integer fields and their bounds (inclusive): sizes are positive and small enough that building the networks
+#: cannot take a machine's memory (a crafted checkpoint's config is checked before anything is allocated).
+BOUNDS: dict[str, tuple[int, int]] = {
+    "env.image_size": (64, 64), "env.action_repeat": (1, 100), "env.episode_steps": (2, 100_000),
+    "model.code_dim": (1, 1024), "model.deter_dim": (1, 4096), "model.hidden": (1, 4096),
+    "model.depth": (1, 256), "model.units": (1, 4096), "model.reward_layers": (0, 16),
+    "model.value_layers": (0, 16), "model.actor_layers": (0, 16),
+    "objective.warmup": (0, 1000),
+    "behavior.horizon": (1, 1000), "behavior.target_every": (0, 10**9), "behavior.start_states": (0, 10**6),
+    "train.steps": (0, 10**9), "train.batch": (1, 4096), "train.seq_len": (2, 1000),
+    "train.prefill_episodes": (0, 10**6), "train.updates_per_episode": (0, 10**6),
+    "train.pretrain_updates": (0, 10**7), "train.eval_every": (1, 10**9), "train.eval_episodes": (0, 10**4),
+    "train.checkpoint_every": (1, 10**6), "train.threads": (0, 1024), "train.seed": (0, 2**63 - 1),
+}
+#: Float fields that must be finite and inside (low, high), bounds inclusive.
+FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
+    "model.min_std": (0.0, 10.0), "model.actor_init_std": (1e-6, 100.0), "model.actor_mean_scale": (1e-6, 100.0),
+    "objective.target_noise": (0.0, 10.0), "objective.spc_std": (1e-6, 100.0), "objective.free_nats": (0.0, 1e4),
+    "objective.center_norm": (0.0, 1e6), "behavior.gamma": (0.0, 1.0), "behavior.lam": (0.0, 1.0),
+    "behavior.expl_noise": (0.0, 10.0), "behavior.actor_entropy": (0.0, 100.0),
+    "train.model_lr": (0.0, 1.0), "train.actor_lr": (0.0, 1.0), "train.value_lr": (0.0, 1.0),
+    "train.adam_eps": (0.0, 1.0), "train.grad_clip": (0.0, 1e12),
+}
 
 
-def check_shapes(cfg: Config) -> None:
-    """ValueError when the batch cannot feed the objective: the contrastive terms take their negatives from
-    the other sequences of the batch, and the temporal terms skip the first ``objective.warmup`` steps."""
-    t, o = cfg.train, cfg.objective
-    validate_precision(t.precision)
-    if o.negatives not in NEGATIVES:
-        raise ValueError(f"objective.negatives must be one of {NEGATIVES}, got {o.negatives!r}")
-    if t.batch < 2:
-        raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
+def _get(cfg: Config, path: str) -> Any:
+    node: Any = cfg
+    for part in path.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def validate(cfg: Config) -> Config:
+    """The one check of a config (the CLI, :func:`make_config` and checkpoint loading call it before any network
+    is built): every enumerated field, every size inside its bounds, the objective's terms, and the batch that
+    feeds the objective. ``ValueError`` names the field; returns ``cfg``."""
+    import math
+
+    if cfg.method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}; got {cfg.method!r}")
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}; got {cfg.preset!r}")
+    for path, valid in CHOICES.items():
+        value = _get(cfg, path)
+        if path == "train.precision":
+            validate_precision(value)
+        elif value not in valid:
+            raise ValueError(f"{path} must be one of {', '.join(valid)}; got {value!r}")
+    for path, (low, high) in BOUNDS.items():
+        value = _get(cfg, path)
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise ValueError(f"{path} must be an integer from {low} to {high}; got {value!r}")
+    for path, (low, high) in FLOAT_BOUNDS.items():
+        value = _get(cfg, path)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or not low <= value <= high:
+            raise ValueError(f"{path} must be a finite number from {low:g} to {high:g}; got {value!r}")
+    device = cfg.train.device
+    if not isinstance(device, str) or not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
+        raise ValueError(f"train.device must be auto, cpu, cuda or cuda:N; got {device!r}")
+    o, t = cfg.objective, cfg.train
+    scales = o.scales
+    if not isinstance(scales, dict) or set(scales) != OBJECTIVE_TERMS[o.name] or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in scales.values()):
+        raise ValueError(f"objective.scales must give a finite number for each term of {o.name!r}: "
+                         f"{sorted(OBJECTIVE_TERMS[o.name])}; got {scales!r}")
     if o.name == "tpc" and t.seq_len <= o.warmup:
         raise ValueError(f"train.seq_len ({t.seq_len}) must exceed objective.warmup ({o.warmup}): the temporal "
                          "terms skip the first warmup steps of each sequence")
+    if t.batch < 2:
+        raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
+    if cfg.env.video_dir is not None and not isinstance(cfg.env.video_dir, str):
+        raise ValueError(f"env.video_dir must be a path or None; got {cfg.env.video_dir!r}")
+    return cfg
+
+
+#: The former name of :func:`validate`.
+check_shapes = validate
 
 
 def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Config:
@@ -266,8 +342,7 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
     if method == "dreamer" and preset in _DREAMER_BATCH:
         cfg = replace(cfg, train={"batch": _DREAMER_BATCH[preset]})
     cfg = replace(cfg, **changes) if changes else cfg
-    check_shapes(cfg)
-    return cfg
+    return validate(cfg)
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

@@ -26,7 +26,7 @@ def glorot_init(module: nn.Module) -> None:
 
 
 def preprocess(obs: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """uint8 (..., H, W, 3) -> (..., 3, H, W) in [-0.5, 0.5] (REFERENCE.md section 1), as ``dtype``.
+    """uint8 (..., H, W, 3) -> (..., 3, H, W) in [-0.5, 0.5] (docs/MODEL.md), as ``dtype``.
 
     The result is a permuted view that keeps the pixels' HWC order in memory, i.e. it is already
     ``channels_last`` for the conv nets: one copy instead of three (under the profiler ~18% of a ``cpu`` update

@@ -5,7 +5,7 @@ Values of ``train.precision``:
 - ``fp32``: float32, the conv nets in PyTorch's default NCHW layout (the plain path).
 - ``fp32-cl``: float32 with the conv nets' weights and inputs in ``channels_last`` (NHWC). Same math as
   ``fp32``, another summation order inside oneDNN; 1.6-1.7x faster convolutions on the AVX512 Xeon
-  measured here (``docs/SPEED.md``).
+  measured here (docs/RESULTS.md, Speed).
 - ``bf16-conv``: bf16 autocast + ``channels_last`` on the conv nets only (the RSSM and heads stay float32).
   About 2x faster on CPUs with native bf16 (AMX or AVX512-BF16); on the others bf16 is emulated and a
   matmul runs 3-100x slower than in fp32.

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 from dm_control import suite
 
+from tpc_core.config import TASKS
 from tpc_core.envs.backgrounds import (
     BACKGROUNDS,
     MASK_MODES,
@@ -25,15 +26,6 @@ from tpc_core.envs.backgrounds import (
 from tpc_core.envs.render import SceneRenderer
 from tpc_core.envs.video import check_split
 
-TASKS: dict[str, tuple[str, str]] = {
-    "cartpole_swingup": ("cartpole", "swingup"),
-    "cheetah_run": ("cheetah", "run"),
-    "walker_run": ("walker", "run"),
-    "pendulum_swingup": ("pendulum", "swingup"),
-    "hopper_hop": ("hopper", "hop"),
-    "cup_catch": ("ball_in_cup", "catch"),
-    "cartpole_balance": ("cartpole", "balance"),
-}
 # DrQ / Dreamer camera choice: 2 for quadruped, 0 for everything else (dm_control's pixel wrapper).
 DEFAULT_CAMERA: dict[str, int] = {"quadruped": 2}
 FLOOR_NAMES = ("floor", "ground")
@@ -215,7 +207,7 @@ def make_env(task: str, background: str = "none", *, image_size: int = 64, actio
              seed: int = 0, split: str = "train", video_dir: str | os.PathLike | None = None,
              mask_mode: str = "segmentation", episode_steps: int = 1000, camera: int | None = None,
              shadows: bool = False) -> PixelEnv:
-    """Build a :class:`PixelEnv`; see the README's Environments section for every argument."""
+    """Build a :class:`PixelEnv`; see docs/ENVIRONMENTS.md for every argument."""
     return PixelEnv(task, background, image_size=image_size, action_repeat=action_repeat, seed=seed,
                     split=split, video_dir=video_dir, mask_mode=mask_mode,
                     episode_steps=episode_steps, camera=camera, shadows=shadows)

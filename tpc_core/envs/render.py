@@ -10,7 +10,7 @@ map, 17-42 ms per 64x64 frame on a 2-core CPU. :class:`SceneRenderer` owns its o
 offscreen buffer of the image size and, by default, no shadow map (``shadowsize = 0`` only while its
 context is created; the shared model is restored afterwards). Its image is bit-identical to
 ``physics.render`` of a model with ``shadowsize = 0``; against dm_control's default (shadowed) render
-the only difference is the missing shadows (74-86% identical pixels, see README). ``shadows=True``
+the only difference is the missing shadows (74-86% identical pixels, see docs/ENVIRONMENTS.md). ``shadows=True``
 keeps the model's shadow map and reproduces ``physics.render`` bit for bit, at its cost.
 """
 

@@ -152,17 +152,17 @@ def imagine(agent: Any, probe: Any, obs: np.ndarray, action: np.ndarray, reward:
 
 def latent_study(methods: Sequence[str], labels: Sequence[str], agents: Sequence[Any], reference_obs: np.ndarray,
                  moved_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, background: str) -> LatentStudy:
-    """Codes of the same states without and with a background, one PCA per method fitted on both sets."""
-    from tpc_core.analysis.latents import background_sensitivity, fit_pca
+    """Codes of the same states without and with a background, per method: :func:`tpc_core.analysis.latents.
+    latent_shift`, the measurement of ``python -m tpc_core.analyze`` (PCA fitted on the reference codes)."""
+    from tpc_core.analysis.latents import latent_shift
 
     out = []
     for method, label, agent in zip(methods, labels, agents, strict=True):
         ref = features(agent, reference_obs, action).code
         mov = features(agent, moved_obs, action).code if moved_obs is not reference_obs else ref
-        pca = fit_pca(np.concatenate([ref, mov]), 3)
-        sens = background_sensitivity(ref, mov).ratio
-        out.append(MethodLatents(method, label, pca.project(ref), pca.project(mov),
-                                 pca.explained_variance_ratio, float(sens)))
+        shift = latent_shift(ref, mov, 3)
+        out.append(MethodLatents(method, label, shift.reference, shift.changed,
+                                 shift.pca.explained_variance_ratio, float(shift.sensitivity.ratio)))
     return LatentStudy(background, tuple(out), reward.astype(np.float64))
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tpc_core.card import TrainingCard
+
 CHECKPOINT_GLOBS = ("*.safetensors", "*/*.safetensors")
 
 
@@ -76,14 +78,13 @@ class CheckpointInfo:
         return self.eval_returns[-1][1] if self.eval_returns and not self.world_model_only else None
 
 
-def info_from_card(path: Path, card: dict[str, Any], name: str) -> CheckpointInfo:
-    cfg = card.get("config", {})
+def info_from_card(path: Path, card: TrainingCard, name: str) -> CheckpointInfo:
+    cfg = card.config
     scales = cfg.get("objective", {}).get("scales", {})
-    evals = tuple((int(e["env_steps"]), float(e["return_mean"])) for e in card.get("eval", []))
-    return CheckpointInfo(str(path), name, str(card.get("method", "?")), str(card.get("task", "?")),
-                          str(card.get("background", "?")), str(card.get("preset", "?")),
-                          float(scales.get("reward", math.nan)), int(card.get("env_steps", 0)), evals,
-                          world_model_only=bool(card.get("replay_provenance")))
+    evals = tuple((int(e.env_steps), float(e.return_mean)) for e in card.eval)
+    return CheckpointInfo(str(path), name, card.method, card.task, card.background, card.preset,
+                          float(scales.get("reward", math.nan)), int(card.env_steps), evals,
+                          world_model_only=card.world_model_only)
 
 
 class Catalog:

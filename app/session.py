@@ -108,14 +108,19 @@ class _Stopped(Exception):
     pass
 
 
-def _env_for(info: CheckpointInfo, agent: Any, background: str, split: str, seed: int, steps: int) -> Any:
+def _env_config(info: CheckpointInfo, agent: Any, steps: int) -> Any:
+    """The checkpoint's env config for an episode of ``steps`` agent steps (its video folder if it exists here)."""
     import dataclasses
-
-    from tpc_core.rollout import env_from_config
 
     e = agent.cfg.env
     video_dir = e.video_dir if e.video_dir and Path(e.video_dir).is_dir() else None
-    e = dataclasses.replace(e, task=info.task, video_dir=video_dir, episode_steps=steps * e.action_repeat)
+    return dataclasses.replace(e, task=info.task, video_dir=video_dir, episode_steps=steps * e.action_repeat)
+
+
+def _env_for(info: CheckpointInfo, agent: Any, background: str, split: str, seed: int, steps: int) -> Any:
+    from tpc_core.rollout import env_from_config
+
+    e = _env_config(info, agent, steps)
     try:
         return env_from_config(e, background, split, seed)
     except (ValueError, RuntimeError, OSError) as err:
@@ -242,12 +247,15 @@ class Session:
             return episode.obs
         agent = self.catalog.agent(info.path)
 
-        def compute() -> np.ndarray:
-            env = _env_for(info, agent, episode.background, episode.split, episode.seed, episode.steps)
+        def compute() -> np.ndarray:  # the CLI's re-rendering (tpc_core.analysis.rollouts.rerender)
+            from tpc_core.analysis.rollouts import rerender
+
             try:
-                return np.stack([env.render_state(s, background, t).obs for t, s in enumerate(episode.physics)])
-            finally:
-                env.close()
+                frames, _ = rerender(_env_config(info, agent, episode.steps), np.asarray(episode.physics)[None],
+                                     background, episode.split, episode.seed)
+            except (ValueError, RuntimeError, OSError) as err:
+                raise AppError(f"cannot render {info.task} with background {background!r}: {err}") from err
+            return frames[0]
 
         key = (info.path, episode.task, episode.background, episode.split, episode.seed, episode.steps, background)
         return self._frames.get(key, compute)

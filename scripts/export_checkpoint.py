@@ -17,11 +17,10 @@ def main() -> None:
     p.add_argument("target", type=Path, help="Where the compact file goes (e.g. checkpoints/NAME.safetensors).")
     args = p.parse_args()
     agent, card, counters, _ = checkpoint.load(args.source)
-    card = {**card, "exported_from": str(args.source)}
+    card.exported_from = str(args.source)
     path = checkpoint.save(args.target, agent, card, counters, optimizer=False, half=True)
     print(f"{path}: {path.stat().st_size / 1e6:.1f} MB (from {args.source.stat().st_size / 1e6:.1f} MB); "
-          f"{card.get('method')} {card.get('task')} {card.get('background')} seed {card.get('seed')}, "
-          f"{card.get('env_steps')} env steps")
+          f"{card.method} {card.task} {card.background} seed {card.seed}, {card.env_steps} env steps")
 
 
 if __name__ == "__main__":

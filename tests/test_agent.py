@@ -48,25 +48,17 @@ def test_dynamics_smoothing_noise_has_prior_std_and_no_gradient():
     assert torch.equal(off.feed, off.code)
 
 
-def _batch(cfg, action_dim=1, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    B, T = cfg.train.batch, cfg.train.seq_len
-    return {"obs": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=g),
-            "action": torch.rand(B, T, action_dim, generator=g) * 2 - 1,
-            "reward": torch.rand(B, T, generator=g)}
-
-
 def _grads(module):
     return [p.grad for p in module.parameters()]
 
 
 @pytest.mark.parametrize("method", ["tpc", "spc", "unstable_tpc", "tpc_no_smoothing", "tpc_separate_reward"])
-def test_train_step_updates_and_logs_every_term(method):
+def test_train_step_updates_and_logs_every_term(method, fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", method)
     agent = Agent(cfg, 1, device="cpu")
     before = {k: v.clone() for k, v in agent.state_dict().items()}
-    metrics = agent.train_step(_batch(cfg))
+    metrics = agent.train_step(fake_batch(cfg))
     assert {f"term/{k}" for k in cfg.objective.scales} <= set(metrics)
     assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
     changed = {k.split(".")[0] for k, v in agent.state_dict().items() if not torch.equal(v, before[k])}
@@ -74,11 +66,11 @@ def test_train_step_updates_and_logs_every_term(method):
     assert agent.updates == 1 and agent.skipped_updates == 0
 
 
-def test_actor_gradients_flow_through_dynamics_but_do_not_update_model():
+def test_actor_gradients_flow_through_dynamics_but_do_not_update_model(fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", "tpc")
     agent = Agent(cfg, 1, device="cpu")
-    _, _, out = agent.model_loss(_batch(cfg))
+    _, _, out = agent.model_loss(fake_batch(cfg))
     start = out.states.map(lambda x: x.detach().flatten(0, 1))
     from tpc_core.agent import frozen
 
@@ -102,27 +94,27 @@ def test_actor_gradients_flow_through_dynamics_but_do_not_update_model():
     assert first[0].grad.abs().sum() > 0
 
 
-def test_separate_reward_gives_no_reward_gradient_to_encoder():
+def test_separate_reward_gives_no_reward_gradient_to_encoder(fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", "tpc_separate_reward")
     agent = Agent(cfg, 1, device="cpu")
-    _, terms, _ = agent.model_loss(_batch(cfg))
+    _, terms, _ = agent.model_loss(fake_batch(cfg))
     terms["reward"].backward()
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.wm.encoder.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.wm.reward.parameters())
     agent.zero_grad()
     cfg2 = make_config("debug", "tpc")
     agent2 = Agent(cfg2, 1, device="cpu")
-    _, terms2, _ = agent2.model_loss(_batch(cfg2))
+    _, terms2, _ = agent2.model_loss(fake_batch(cfg2))
     terms2["reward"].backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent2.wm.encoder.parameters())
 
 
-def test_non_finite_loss_skips_update_with_warning():
+def test_non_finite_loss_skips_update_with_warning(fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", "tpc")
     agent = Agent(cfg, 1, device="cpu")
-    batch = _batch(cfg)
+    batch = fake_batch(cfg)
     batch["reward"][0, 0] = float("nan")
     before = {k: v.clone() for k, v in agent.wm.state_dict().items()}
     with pytest.warns(RuntimeWarning, match="non-finite"):
@@ -166,14 +158,14 @@ def test_actor_entropy_bonus_is_added_to_every_return_and_pulls_a_saturated_acto
     assert after["actor/mean_abs"] < 1.0 and after["actor/mode_abs"] < 0.9
 
 
-def test_train_step_with_entropy_bonus_logs_it():
+def test_train_step_with_entropy_bonus_logs_it(fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", "tpc", behavior={"actor_entropy": 0.01})
     agent = Agent(cfg, 1, device="cpu")
-    metrics = agent.train_step(_batch(cfg))
+    metrics = agent.train_step(fake_batch(cfg))
     assert {"actor/entropy", "actor/std", "actor/mean_abs", "reward/r2"} <= set(metrics)
     assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
-    assert "actor/entropy" not in Agent(make_config("debug", "tpc"), 1, device="cpu").train_step(_batch(cfg))
+    assert "actor/entropy" not in Agent(make_config("debug", "tpc"), 1, device="cpu").train_step(fake_batch(cfg))
 
 
 def test_preprocess_values_and_channels_last_layout():

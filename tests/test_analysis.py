@@ -44,10 +44,8 @@ from tpc_core.analysis import (
 from tpc_core.analysis.figures import open_loop_figure, pca_figure, reconstruction_figure, returns_figure
 from tpc_core.analyze import FIGURES, build_parser, main
 from tpc_core.checkpoint import CheckpointError
-from tpc_core.config import make_config
 from tpc_core.precision import resolve
 from tpc_core.rssm import Latent
-from tpc_core.train import CHECKPOINT, train
 
 pytestmark = pytest.mark.slow
 FAST = AnalysisSettings(background="random", episodes=3, held_out=1, eval_episodes=2, observe=3, horizon=4,
@@ -65,17 +63,9 @@ def _one_thread_and_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch:
 
 
 @pytest.fixture(scope="session")
-def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Debug-preset TPC and Dreamer checkpoints, trained once per session (a few seconds each)."""
-    root = tmp_path_factory.mktemp("analysis")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    out = {}
-    for method in ("tpc", "dreamer"):
-        train(make_config("debug", method), root / method, progress=False, tensorboard=False)
-        out[method] = root / method / CHECKPOINT
-    torch.set_num_threads(threads)
-    return out
+def checkpoints(tmp_path_factory: pytest.TempPathFactory, debug_checkpoints) -> dict[str, Path]:
+    """Debug-preset TPC and Dreamer checkpoints (this module's own copies)."""
+    return debug_checkpoints(tmp_path_factory.mktemp("analysis"), ("tpc", "dreamer"))
 
 
 # ------------------------------------------------------------------------------------ synthetic probes
@@ -343,3 +333,21 @@ def test_cli_help_lists_every_flag() -> None:
     for flag in ("--background", "--episodes", "--out", "--policy", "--observe", "--horizon", "--probe-epochs",
                  "--probe-frames", "--eval-episodes", "--no-cache", "--threads", "--latent"):
         assert flag in text, flag
+
+
+def test_the_app_and_the_cli_measure_the_same_pca_and_shift_ratio(checkpoints) -> None:
+    """One number means one thing: the app's Latents tab and ``python -m tpc_core.analyze`` on the same checkpoint
+    and episode (the CLI's held-out episode under the random background and its re-rendering without)."""
+    from app import analysis_api as api
+
+    a = analyze_checkpoint(checkpoints["tpc"], FAST)
+    held = int(a.held_out[0])
+    study = api.latent_study(["tpc"], ["tpc"], [a.agent], a.rendered_frames[0], a.rollout.frames[held],
+                             a.rollout.actions[held], a.rollout.rewards[held], "random")
+    m = study.methods[0]
+    np.testing.assert_allclose(m.sensitivity, a.sensitivity["code"].ratio, rtol=1e-4)
+    np.testing.assert_allclose(m.explained, a.pca.explained_variance_ratio, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(np.abs(m.reference), np.abs(a.pca.project(a.reference_latents.code[0])),
+                               rtol=1e-3, atol=1e-4)  # principal axes are defined up to sign
+    np.testing.assert_allclose(np.abs(m.moved), np.abs(a.pca.project(a.changed_latents.code[0])), rtol=1e-3,
+                               atol=1e-4)

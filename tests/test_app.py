@@ -5,7 +5,6 @@ against a live server, and the CLI as a subprocess. Debug checkpoints are traine
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -28,24 +27,11 @@ METHODS = ("tpc", "spc", "dreamer")
 pytestmark = pytest.mark.filterwarnings("ignore::Warning:gradio.queueing")  # gradio's own pandas 3 notices
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def ckpt_dir(tmp_path_factory) -> Path:
-    """Three debug checkpoints (tpc, spc, dreamer) trained in-process, a few seconds in all."""
-    from tpc_core.config import make_config
-    from tpc_core.train import train
-
-    root = tmp_path_factory.mktemp("app_ckpts")
-    folder = root / "checkpoints"
-    folder.mkdir()
-    for method in METHODS:
-        train(make_config("debug", method), root / method, progress=False, tensorboard=False)
-        (root / method / "checkpoint.safetensors").rename(folder / f"debug_{method}.safetensors")
+def ckpt_dir(tmp_path_factory, debug_checkpoints) -> Path:
+    """Three debug checkpoints (tpc, spc, dreamer), this module's own copies."""
+    folder = tmp_path_factory.mktemp("app_ckpts") / "checkpoints"
+    debug_checkpoints(folder, METHODS)
     return folder
 
 
@@ -289,7 +275,7 @@ def test_training_control_runs_and_adds_the_checkpoint(ctx):
 
 
 # ---------------------------------------------------------------------------------------- viser routing
-def test_viser_token_comes_from_the_websocket_path():
+def test_viser_token_comes_from_the_websocket_path(free_port):
     """Each session's iframe connects to /t/<token>; the browser test checks the drawing end to end."""
     from types import SimpleNamespace
 
@@ -311,7 +297,7 @@ def test_viser_token_comes_from_the_websocket_path():
 
 # ---------------------------------------------------------------------------------------- API + CLI
 @pytest.fixture(scope="module")
-def server(ckpt_dir, tmp_path_factory):
+def server(ckpt_dir, tmp_path_factory, free_port):
     from app.__main__ import create, launch, shutdown
 
     demo, app_ctx = create(ckpt_dir, tmp_path_factory.mktemp("api_runs"), viser_port=free_port())
@@ -341,7 +327,7 @@ def test_api_through_gradio_client(server, ckpt_dir):
     assert "unknown checkpoint" in client.predict(["/etc/passwd"], "none", 0, 0, api_name="/probes")[-1]
 
 
-def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path):
+def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path, free_port):
     port = free_port()
     cmd = [sys.executable, "-m", "app", "serve", "--checkpoints", str(tmp_path / "none"), "--runs",
            str(tmp_path / "runs"), "--port", str(port)]
@@ -363,3 +349,24 @@ def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_a_crafted_checkpoint_is_named_in_the_listing_and_the_others_still_serve(ckpt_dir, tmp_path):
+    """A stored config that would allocate terabytes (or has no valid objective) is refused from its metadata."""
+    from tpc_core import checkpoint
+
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    good = folder / "good.safetensors"
+    good.write_bytes((ckpt_dir / "debug_tpc.safetensors").read_bytes())
+    meta, tensors = checkpoint.read(good)
+    cfg = json.loads(meta["config"])
+    cfg["model"].update(depth=100_000, deter_dim=10**6)
+    save_file(tensors, str(folder / "huge.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    cfg = json.loads(meta["config"])
+    cfg["objective"]["name"] = "no_such_objective"
+    save_file(tensors, str(folder / "noobj.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    infos, problems = Catalog(folder, tmp_path / "runs").scan()
+    assert [i.name for i in infos] == ["good"]
+    assert any("huge" in p and "model.deter_dim" in p for p in problems), problems
+    assert any("noobj" in p and "objective.name" in p for p in problems), problems

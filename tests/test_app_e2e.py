@@ -5,7 +5,6 @@ Latents tab and see the 2D plot and the Viser canvas change, for this visitor on
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
@@ -23,24 +22,13 @@ pytestmark = [
 ]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def app_server(tmp_path_factory):
+def app_server(tmp_path_factory, debug_checkpoints, free_port):
     from app.__main__ import create, launch, shutdown
-    from tpc_core.config import make_config
-    from tpc_core.train import train
 
     root = tmp_path_factory.mktemp("e2e")
     folder = root / "checkpoints"
-    folder.mkdir()
-    for method in ("tpc", "dreamer"):
-        train(make_config("debug", method), root / method, progress=False, tensorboard=False)
-        (root / method / "checkpoint.safetensors").rename(folder / f"debug_{method}.safetensors")
+    debug_checkpoints(folder, ("tpc", "dreamer"))
     demo, ctx = create(folder, root / "runs", viser_port=free_port())
     port = free_port()
     launch(demo, ctx, "127.0.0.1", port)

@@ -164,3 +164,33 @@ def test_the_config_lists_agree_with_the_envs_and_objectives():
     assert tuple(BACKGROUNDS) == BACKGROUND_NAMES and tuple(OBJECTIVES) == OBJECTIVE_NAMES
     for method in ("tpc", "dreamer", "cvrl"):
         assert set(make_config("debug", method).objective.scales) == OBJECTIVE_TERMS[method]
+
+
+def test_training_card_round_trip_and_cards_of_version_1():
+    from tpc_core.card import CARD_VERSION, Evaluation, TrainingCard
+    from tpc_core.config import make_config
+
+    card = TrainingCard.for_config(make_config("debug", "tpc"), eval=[Evaluation(80, 12.5, 1.5, [11.0, 14.0])],
+                                   precision="fp32", env_steps=80)
+    again = TrainingCard.from_json(card.to_json())
+    assert again == card and again.version == CARD_VERSION and again.last_eval.returns == [11.0, 14.0]
+    assert card.task == "cartpole_balance" and card.eval_split == "train" and not card.world_model_only
+    v1 = {k: v for k, v in card.to_dict().items() if k not in ("version", "world_model_only", "precision")}
+    assert not TrainingCard.from_dict(v1).world_model_only
+    wm = TrainingCard.from_dict({**v1, "replay_provenance": {"rendered_with": "random"}})
+    assert wm.world_model_only and wm.version == CARD_VERSION  # the marker of version 1 becomes the field
+    with pytest.raises(ValueError, match="unknown training card fields: \\['bogus'\\]"):
+        TrainingCard.from_dict({**v1, "bogus": 1})
+    with pytest.raises(ValueError, match="newer"):
+        TrainingCard.from_dict({**v1, "version": CARD_VERSION + 1})
+
+
+def test_every_shipped_card_reads_as_a_training_card():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "checkpoints"
+    files = [p for p in root.rglob("*.safetensors") if ".probe-" not in p.name]
+    cards = {p.name: checkpoint.read_card(p) for p in files}
+    assert len(cards) >= 18 and all(c.env_steps > 0 and c.config for c in cards.values())
+    assert sorted(n for n, c in cards.items() if c.world_model_only) == [
+        f"{m}_cartpole_random_wm_s0.safetensors" for m in ("dreamer", "spc", "tpc")]

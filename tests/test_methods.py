@@ -12,25 +12,18 @@ from tpc_core.objectives import OBJECTIVES
 from tpc_core.train import CHECKPOINT, train
 
 
-def _batch(cfg, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    b, t = cfg.train.batch, cfg.train.seq_len
-    return {"obs": torch.randint(0, 256, (b, t, 64, 64, 3), dtype=torch.uint8, generator=g),
-            "action": torch.rand(b, t, 1, generator=g) * 2 - 1, "reward": torch.rand(b, t, generator=g)}
-
-
 def _has_grad(module_or_param) -> bool:
     params = [module_or_param] if isinstance(module_or_param, torch.nn.Parameter) else module_or_param.parameters()
     return any(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
-def test_objective_terms_shapes_and_gradients(method):
+def test_objective_terms_shapes_and_gradients(method, fake_batch):
     torch.manual_seed(0)
     # free nats 0: below them Dreamer's clipped KL has (correctly) no gradient, which would hide the prior's
     cfg = make_config("debug", method, objective={"free_nats": 0.0})
     agent = Agent(cfg, 1, device="cpu")
-    loss, terms, out = agent.model_loss(_batch(cfg))
+    loss, terms, out = agent.model_loss(fake_batch(cfg))
     assert set(terms) == set(cfg.objective.scales)
     assert all(v.shape == () and torch.isfinite(v) for v in terms.values())
     b, t = cfg.train.batch, cfg.train.seq_len
@@ -53,14 +46,27 @@ def test_objective_terms_shapes_and_gradients(method):
     assert wm.rssm.posterior == posterior
 
 
-def test_scaled_out_terms_give_no_gradient():
+def test_scaled_out_terms_give_no_gradient(fake_batch):
     """SPC (tpc scale 0) and Unstable-TPC (spc scale 0) differ from TPC only in the weighted sum."""
     torch.manual_seed(0)
     for method, off in (("spc", "tpc"), ("unstable_tpc", "spc")):
         cfg = make_config("debug", method)
         agent = Agent(cfg, 1, device="cpu")
-        _, terms, _ = agent.model_loss(_batch(cfg))
+        loss, terms, _ = agent.model_loss(fake_batch(cfg))
         assert cfg.objective.scales[off] == 0.0 and torch.isfinite(terms[off])
+        params = list(agent.wm.parameters())
+
+        def grads(value: torch.Tensor, params: list[torch.nn.Parameter] = params) -> list[torch.Tensor | None]:
+            return list(torch.autograd.grad(value, params, retain_graph=True, allow_unused=True))
+
+        # the switched-off term would move the weights on its own ...
+        assert any(g is not None and g.abs().sum() > 0 for g in grads(terms[off]))
+        # ... but the loss's gradient is exactly that of the other terms: none of it reaches any parameter
+        scales = cfg.objective.scales
+        rest = -sum(scales[k] * v for k, v in terms.items() if k != off)
+        for param, g, want in zip(params, grads(loss), grads(rest), strict=True):
+            zero = torch.zeros_like(param)
+            torch.testing.assert_close(zero if g is None else g, zero if want is None else want, rtol=0, atol=0)
 
 
 def test_objectives_registry_covers_every_method():
@@ -103,7 +109,7 @@ def test_dreamer_decoder_fits_a_fixed_batch():
 def test_every_method_trains_in_debug_preset_and_reloads(method, tmp_path):
     cfg = make_config("debug", method, train={"steps": 120})
     card = train(cfg, tmp_path / method, progress=False, tensorboard=False)
-    assert card["method"] == method and card["objective"] == cfg.objective.name and card["updates"] > 0
+    assert card.method == method and card.objective == cfg.objective.name and card.updates > 0
     agent = load_agent(tmp_path / method / CHECKPOINT)
     assert agent.cfg.method == method and agent.cfg.objective == cfg.objective
     action, _, _ = agent.act(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))

@@ -123,14 +123,14 @@ def test_a_resumed_run_keeps_its_precision_unless_told_otherwise(tmp_path):
     # resumed with the preset's value ("auto"): the precision it started with
     card = train(make_config("debug", "tpc", train={"steps": 120, "precision": "auto"}), out, progress=False,
                  tensorboard=False)
-    assert card["precision"] == "fp32-cl" and card["env_steps"] == 120
+    assert card.precision == "fp32-cl" and card.env_steps == 120
     starts = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if '"event"' in x]
     assert [s["precision"] for s in starts] == ["fp32-cl", "fp32-cl"]
     assert starts[1]["precision_config"] == "auto" and starts[0]["cpu"]
     # told otherwise: the named precision
     card = train(make_config("debug", "tpc", train={"steps": 160, "precision": "fp32"}), out, progress=False,
                  tensorboard=False)
-    assert card["precision"] == "fp32"
+    assert card.precision == "fp32"
     assert checkpoint.load(out / CHECKPOINT, resume=True)[0].precision.name == "fp32"
 
 

@@ -15,10 +15,16 @@ from tpc_core.config import make_config
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 
 
+#: Scripts whose logic lives in the package (the script is a thin command line of the module).
+PACKAGED = {"learning_curves": "tpc_core.results.curves", "claims": "tpc_core.results.claims",
+            "results_table": "tpc_core.results.table", "evaluate_checkpoints": "tpc_core.results.evaluation",
+            "readme_blocks": "tpc_core.results.blocks"}
+
+
 @pytest.fixture
 def scripts(monkeypatch):
     monkeypatch.syspath_prepend(str(SCRIPTS))
-    return importlib.import_module
+    return lambda name: importlib.import_module(PACKAGED.get(name, name))
 
 
 def test_learning_curves_table_counts_runs_reaching_the_target(scripts):

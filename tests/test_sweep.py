@@ -8,7 +8,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -65,8 +64,8 @@ def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when
     for method in ("tpc", "spc"):
         for seed in (0, 1):
             card = checkpoint.read_card(tmp_path / "ck" / f"{method}_s{seed}.safetensors")
-            assert (card["method"], card["seed"], card["env_steps"]) == (method, seed, 120)
-            assert card["command"].startswith("python -m tpc_core.train --preset debug --method " + method)
+            assert (card.method, card.seed, card.env_steps) == (method, seed, 120)
+            assert card.command.startswith("python -m tpc_core.train --preset debug --method " + method)
             assert (tmp_path / "runs" / f"{method}_s{seed}.log").is_file()
     # the live table (a snapshot per state change off a terminal): every run, its steps and its state
     assert "env steps" in res.stderr and "120/120" in res.stderr and "done" in res.stderr
@@ -109,12 +108,6 @@ def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     assert len(starts) == 2 and starts[0]["env_steps"] == 0 and starts[1]["env_steps"] >= stopped_at
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 WM_RUN = """
 [[run]]
 name = "tpc_random_wm"
@@ -124,10 +117,10 @@ replay = { policy = "tpc_s0", episodes = 2, random_episodes = 1, updates = 3 }
 """
 
 
-def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path):
+def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port):
     """Also: a world-model-only run waits for the policy run whose episodes it trains on."""
     path = _sweep_file(tmp_path, GRID.replace('seed = [0, 1]', 'seed = [0]') + WM_RUN)
-    port = _free_port()
+    port = free_port()
     second = Path(tempfile.mkdtemp(prefix="rn2-", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
     # every process of this test cluster in one auth mode (Ray >= 2.59 turns token auth on for a head that finds
     # a token file, which an earlier local Ray may have written); nothing but the loopback reaches it here

@@ -32,14 +32,14 @@ def test_debug_preset_trains_through_cli_and_reloads(tmp_path):
     card = agent.card
     for key in ("preset", "method", "task", "background", "seed", "env_steps", "wall_time_s", "eval",
                 "library_versions", "command"):
-        assert key in card, key
-    assert card["env_steps"] == 120 and card["seed"] == 3 and card["preset"] == "debug"
-    assert card["eval"] and np.isfinite(card["eval"][-1]["return_mean"])
-    assert card["updates"] == agent.updates > 0
-    assert 0.1 < card["peak_rss_gib"] < 24  # a real process's peak memory, in GiB
+        assert getattr(card, key) is not None, key
+    assert card.env_steps == 120 and card.seed == 3 and card.preset == "debug"
+    assert card.eval and np.isfinite(card.eval[-1].return_mean)
+    assert card.updates == agent.updates > 0
+    assert 0.1 < card.peak_rss_gib < 24  # a real process's peak memory, in GiB
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert any("term/tpc" in x for x in lines) and any("eval/return" in x for x in lines)
-    assert lines[-1]["sys/peak_rss_gib"] == pytest.approx(card["peak_rss_gib"], abs=0.01)
+    assert lines[-1]["sys/peak_rss_gib"] == pytest.approx(card.peak_rss_gib, abs=0.01)
     action, _, _ = agent.act(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))
     assert action.shape == (1, agent.action_dim)
 
@@ -53,8 +53,8 @@ def test_resume_continues_step_count_and_replay(tmp_path):
     assert first["env_steps"] == 120 and episodes == 3
     longer = make_config("debug", "tpc", train={"steps": 200})
     card = train(longer, out, progress=False, tensorboard=False)
-    assert card["env_steps"] == 200 and len(Replay(out / "replay")) == 5
-    assert card["updates"] > first["updates"]
+    assert card.env_steps == 200 and len(Replay(out / "replay")) == 5
+    assert card.updates > first["updates"]
     # another config in the same folder is refused instead of silently mixing runs
     with pytest.raises(SystemExit, match="another config"):
         train(make_config("debug", "tpc", model={"units": 8}), out, progress=False, tensorboard=False)
@@ -91,3 +91,11 @@ def test_a_run_started_before_a_new_config_field_still_resumes():
     other = to_dict(make_config("debug", "tpc", objective={"negatives": "batch"}))
     assert not _same_run(old, other)
     assert _same_run({**old, "train": {**old["train"], "steps": 999}}, wanted)  # only steps changed
+
+
+def test_training_does_not_import_the_analysis_package():
+    code = ("import sys, tpc_core.train, tpc_core.evaluation; "
+            "bad = sorted(m for m in sys.modules if m.startswith(('tpc_core.analysis', 'app'))); "
+            "assert not bad, bad")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr

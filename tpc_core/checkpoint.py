@@ -15,20 +15,17 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from .agent import Agent
+from .card import TrainingCard
 from .config import Config, from_dict, to_dict, validate
+from .files import CheckpointError, atomic_path, read_safetensors
 from .precision import RESOLVED
 
 FORMAT = "tpc-checkpoint"
 VERSION = 1
 MAX_ACTION_DIM = 64  # the largest DMC action space is 38 (humanoid_CMU); the project's tasks have <= 6
-
-
-class CheckpointError(ValueError):
-    """The file is not a loadable checkpoint of this project (truncated, corrupt, or mismatched)."""
 
 
 def library_versions() -> dict[str, str]:
@@ -47,13 +44,16 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
-def save(path: str | os.PathLike, agent: Agent, card: dict[str, Any], counters: dict[str, Any] | None = None,
-         rng: np.random.Generator | None = None, optimizer: bool = True, half: bool = False) -> Path:
-    """Write a checkpoint atomically. ``optimizer=False, half=True`` gives a compact, act-only file.
+def save(path: str | os.PathLike, agent: Agent, card: TrainingCard | dict[str, Any],
+         counters: dict[str, Any] | None = None, rng: np.random.Generator | None = None, optimizer: bool = True,
+         half: bool = False) -> Path:
+    """Write a checkpoint atomically. ``optimizer=False, half=True`` gives a compact, act-only file. A dict
+    ``card`` gives the fields to set on a new card of the agent's config (:meth:`TrainingCard.for_config`).
 
     Raises ``ValueError`` (and writes nothing) when any weight is non-finite.
     """
     path = Path(path)
+    card = card if isinstance(card, TrainingCard) else TrainingCard.for_config(agent.cfg, **card)
     tensors: dict[str, torch.Tensor] = {}
     for name, value in agent.state_dict().items():
         if value.is_floating_point() and not torch.isfinite(value).all():
@@ -62,7 +62,7 @@ def save(path: str | os.PathLike, agent: Agent, card: dict[str, Any], counters: 
         tensors[f"agent/{name}"] = value.half() if half and value.is_floating_point() else value.clone()
     meta: dict[str, str] = {
         "format": FORMAT, "version": str(VERSION), "config": json.dumps(to_dict(agent.cfg)),
-        "card": json.dumps(card), "counters": json.dumps(counters or {}),
+        "card": card.to_json(), "counters": json.dumps(counters or {}),
         "action_dim": str(agent.action_dim), "weights_dtype": "float16" if half else "float32",
     }
     if optimizer:
@@ -77,53 +77,57 @@ def save(path: str | os.PathLike, agent: Agent, card: dict[str, Any], counters: 
     tensors["rng/torch"] = torch.get_rng_state()
     if rng is not None:
         meta["rng_numpy"] = json.dumps(rng.bit_generator.state)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=meta)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=meta)
     return path
 
 
 def read(path: str | os.PathLike) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
     """Metadata and tensors of a checkpoint file, validated for format and version."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
+    return read_safetensors(path, FORMAT, str(VERSION))
+
+
+def _parse_card(path: str | os.PathLike, meta: dict[str, str]) -> TrainingCard:
     try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {e}") from e
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} file (format={meta.get('format')!r})")
-    if meta.get("version") != str(VERSION):
-        raise CheckpointError(f"{path}: checkpoint format version {meta.get('version')} is not supported "
-                              f"(this code reads version {VERSION})")
-    return meta, tensors
+        return TrainingCard.from_json(meta["card"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: the training card is missing or invalid: {e}") from e
 
 
-def read_card(path: str | os.PathLike) -> dict[str, Any]:
-    """The training card only (cheap: no tensors are read)."""
+def _checked(path: str | os.PathLike, meta: dict[str, str]) -> tuple[Config, TrainingCard, dict[str, Any], int]:
+    """Config, card, counters and action size of a checkpoint's metadata, every one checked before anything is
+    allocated: a crafted config must not take the machine's memory (:func:`tpc_core.config.validate`)."""
     try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {e}") from e
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} file")
-    return json.loads(meta["card"])
+        cfg: Config = from_dict(json.loads(meta["config"]))
+        counters = json.loads(meta["counters"])
+        action_dim = int(meta["action_dim"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
+    card = _parse_card(path, meta)
+    try:
+        validate(cfg)
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: the stored config is invalid: {e}") from None
+    if not 1 <= action_dim <= MAX_ACTION_DIM:
+        raise CheckpointError(f"{path}: the stored action_dim must be from 1 to {MAX_ACTION_DIM}; got {action_dim}")
+    return cfg, card, counters, action_dim
 
 
-def run_precision(card: dict[str, Any], cfg: Config) -> str:
+def read_card(path: str | os.PathLike) -> TrainingCard:
+    """The training card (cheap: no tensors are read), once the file's metadata has passed every check of
+    :func:`load` but the weights' (so a listing already names a crafted or broken file)."""
+    return _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])[1]
+
+
+def run_precision(card: TrainingCard, cfg: Config) -> str:
     """The precision a run trained in: the card's resolved one, else its config's (files written before
     ``auto`` existed hold a resolved name there)."""
-    stored = card.get("precision") or cfg.train.precision
+    stored = card.precision or cfg.train.precision
     return stored if stored in RESOLVED else "auto"
 
 
 def load(path: str | os.PathLike, device: str | torch.device | None = None, resume: bool = False,
-         precision: str | None = None) -> tuple[Agent, dict[str, Any], dict[str, Any], np.random.Generator | None]:
+         precision: str | None = None) -> tuple[Agent, TrainingCard, dict[str, Any], np.random.Generator | None]:
     """Rebuild the agent from a checkpoint: ``(agent, card, counters, numpy rng)``.
 
     ``resume=True`` also restores optimiser moments and RNG states (needs a file saved with optimizer=True).
@@ -131,19 +135,7 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     this machine: analysis and acting need not run in the precision a run trained in).
     """
     meta, tensors = read(path)
-    try:
-        cfg: Config = from_dict(json.loads(meta["config"]))
-        card, counters = json.loads(meta["card"]), json.loads(meta["counters"])
-        action_dim = int(meta["action_dim"])
-    except (KeyError, ValueError, TypeError) as e:
-        raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
-    # checked before anything is allocated: a crafted config must not take the machine's memory
-    try:
-        validate(cfg)
-    except (ValueError, TypeError) as e:
-        raise CheckpointError(f"{path}: the stored config is invalid: {e}") from None
-    if not 1 <= action_dim <= MAX_ACTION_DIM:
-        raise CheckpointError(f"{path}: the stored action_dim must be from 1 to {MAX_ACTION_DIM}; got {action_dim}")
+    cfg, card, counters, action_dim = _checked(path, meta)
     if precision is None:
         precision = run_precision(card, cfg) if resume else "auto"
     agent = Agent(cfg, action_dim, device=device, precision=precision)
@@ -178,5 +170,5 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
 def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu") -> Agent:
     """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`)."""
     agent = load(path, device=device)[0]
-    agent.card = read_card(path)
+    agent.card = read_card(path)  # a TrainingCard
     return agent.eval()

@@ -168,10 +168,9 @@ def resolve_cpu(info: CpuInfo | None = None, use_cache: bool = True) -> str:
     record = measure(info)
     if use_cache:
         with contextlib.suppress(OSError):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps({**(cache if isinstance(cache, dict) else {}), key: record}, indent=1))
-            os.replace(tmp, path)
+            from .files import write_text
+
+            write_text(path, json.dumps({**(cache if isinstance(cache, dict) else {}), key: record}, indent=1))
     return record["choice"]
 
 

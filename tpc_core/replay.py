@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_path
+
 KEYS = ("obs", "action", "reward", "mask")
 
 
@@ -48,9 +50,8 @@ class Replay:
             raise ValueError(f"episode arrays differ in length: { {k: len(v) for k, v in episode.items()} }")
         if self.directory is not None:
             path = self.directory / f"episode_{len(self.episodes):06d}.npz"
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez_compressed(tmp, **episode)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                np.savez_compressed(tmp, **episode)
         self.episodes.append(episode)
 
     def sample(self, batch: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:

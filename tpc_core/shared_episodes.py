@@ -55,7 +55,7 @@ def collect(checkpoint: Path, background: str, episodes: int, random_episodes: i
             returns.append(ret)
     finally:
         env.close()
-    record = {"checkpoint": str(checkpoint), "policy_card": {k: agent.card.get(k) for k in
+    record = {"checkpoint": str(checkpoint), "policy_card": {k: getattr(agent.card, k) for k in
                                                              ("method", "task", "background", "seed", "env_steps")},
               "acted_on": env_cfg.background, "rendered_with": background, "policy_episodes": episodes,
               "random_episodes": random_episodes, "seed": seed, "returns": returns}

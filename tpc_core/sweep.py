@@ -65,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import PRESETS, Config, make_config
+from .files import write_bytes
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Run fields that are not config paths.
@@ -416,21 +417,14 @@ def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
     from . import checkpoint
 
     agent, card, counters, _ = checkpoint.load(run_checkpoint)
-    card = {**card, "exported_from": str(run_checkpoint.relative_to(ROOT) if run_checkpoint.is_relative_to(ROOT)
-                                         else run_checkpoint)}
+    card.exported_from = str(run_checkpoint.relative_to(ROOT) if run_checkpoint.is_relative_to(ROOT)
+                             else run_checkpoint)
     with tempfile.TemporaryDirectory() as tmp:
         path = checkpoint.save(Path(tmp) / "export.safetensors", agent, card, counters, optimizer=False, half=True)
-        return card, path.read_bytes()
+        return card.to_dict(), path.read_bytes()
 
 
 # ------------------------------------------------------------------------------------------ the driver
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 class Table:
     """The live table: one line per run (state, env steps, env fps, last return, node)."""
 
@@ -548,7 +542,7 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                     stream.write(f"FAILED {s.name} (exit {res['rc']}{'; ' + res['error'] if 'error' in res else ''})"
                                  f"; log: {res['log']}\n")
                 else:
-                    _write_atomic(ROOT / s.export, res["export"])
+                    write_bytes(ROOT / s.export, res["export"])
                     done.add(s.name)
                     exported += 1
                     table.update(s.name, {"state": "done"})
@@ -565,8 +559,8 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
 
 def regenerate_results(sweep: Sweep, stream=sys.stderr) -> None:
     """Rewrite the results table and the claims in ``sweep.results`` from the exported checkpoints' cards."""
-    for script in ("results_table.py", "claims.py"):
-        cmd = [sys.executable, str(ROOT / "scripts" / script), "--checkpoints", str(ROOT / sweep.export_dir),
+    for script in ("table", "claims"):
+        cmd = [sys.executable, "-m", f"tpc_core.results.{script}", "--checkpoints", str(ROOT / sweep.export_dir),
                "--readme", str(ROOT / sweep.results)]
         res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         status = "regenerated" if res.returncode == 0 else f"FAILED (exit {res.returncode}): {res.stderr[-500:]}"

@@ -9,6 +9,7 @@ running the same command again continues where the run stopped.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import shlex
@@ -22,6 +23,7 @@ import torch
 
 from . import checkpoint
 from .agent import Agent
+from .card import Evaluation, TrainingCard
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, make_config, setting, to_dict
 from .precision import cpu_info
@@ -46,7 +48,7 @@ def to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, to
 
 def evaluate(agent: Agent, cfg: Config, episodes: int, seed: int, split: str | None = None) -> list[float]:
     """Returns of ``episodes`` noise-free episodes of the agent's mode policy."""
-    from .analysis.evaluation import evaluate_returns
+    from .evaluation import evaluate_returns
 
     return evaluate_returns(agent, cfg.env, episodes, split=split or eval_split(cfg), seed=seed).returns.tolist()
 
@@ -93,7 +95,7 @@ class Logger:
 
 
 def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool = True,
-          command: str | None = None) -> dict[str, Any]:
+          command: str | None = None) -> TrainingCard:
     """Train (or resume) a run in ``out``; returns the final training card."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,11 +108,11 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         # a resumed run keeps the precision it started with unless this config names one
         told = None if cfg.train.precision == "auto" else cfg.train.precision
         agent, card, counters, rng = checkpoint.load(ckpt, resume=True, precision=told)
-        if not _same_run(card["config"], to_dict(cfg)):
+        if not _same_run(card.config, to_dict(cfg)):
             raise SystemExit(f"{out} holds a run with another config; use a new --out or the same flags "
                              f"(only --train.steps may change on resume)")
         agent.cfg = cfg
-        card["config"] = to_dict(cfg)
+        card.config = to_dict(cfg)
         # episodes written after the last checkpoint are kept: they are real experience
     else:
         torch.manual_seed(t.seed)
@@ -119,16 +121,15 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         agent = Agent(cfg, env_probe.action_dim)
         env_probe.close()
         counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_time": 0.0, "next_eval": t.eval_every}
-        card = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name,
-                "task": cfg.env.task, "background": cfg.env.background, "seed": t.seed,
-                "eval_split": eval_split(cfg), "eval": [], "config": to_dict(cfg)}
+        card = TrainingCard.for_config(cfg, eval_split=eval_split(cfg))
         provenance = replay.directory / "provenance.json"  # episodes given in advance (world-model-only runs)
         if provenance.exists():
-            card["replay_provenance"] = json.loads(provenance.read_text())
-    card["precision"] = agent.precision.name
+            card.replay_provenance = json.loads(provenance.read_text())
+            card.world_model_only = True
+    card.precision = agent.precision.name
     counters["episodes"] = len(replay)
     counters["env_steps"] = len(replay) * cfg.env.episode_steps
-    card["command"] = command or card.get("command", "")
+    card.command = command or card.command
     # a fresh env seed per (re)start keeps episodes reproducible from any resume point
     env = env_for(cfg, t.seed * 100_003 + counters["episodes"])
     logger = Logger(out, tensorboard)
@@ -178,8 +179,8 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
             metrics["train/return"] = last_return
             if counters["env_steps"] >= counters["next_eval"] or counters["env_steps"] >= t.steps:
                 returns = evaluate(agent, cfg, t.eval_episodes, seed=t.seed + 10_000 + counters["episodes"])
-                card["eval"].append({"env_steps": counters["env_steps"], "return_mean": float(np.mean(returns)),
-                                     "return_std": float(np.std(returns)), "returns": returns})
+                card.eval.append(Evaluation(counters["env_steps"], float(np.mean(returns)), float(np.std(returns)),
+                                            returns))
                 metrics["eval/return"] = float(np.mean(returns))
                 while counters["next_eval"] <= counters["env_steps"]:
                     counters["next_eval"] += t.eval_every
@@ -204,14 +205,17 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
     return _card(card, counters)
 
 
-def _card(card: dict[str, Any], counters: dict[str, Any]) -> dict[str, Any]:
-    return {**card, "env_steps": counters["env_steps"], "updates": counters["updates"],
-            "wall_time_s": round(counters["wall_time"], 1), "skipped_updates": counters.get("skipped_updates", 0),
-            **({"peak_rss_gib": round(counters["peak_rss_gib"], 2)} if "peak_rss_gib" in counters else {}),
-            "library_versions": checkpoint.library_versions()}
+def _card(card: TrainingCard, counters: dict[str, Any]) -> TrainingCard:
+    """The card with the counters so far."""
+    peak = counters.get("peak_rss_gib")
+    return dataclasses.replace(card, env_steps=counters["env_steps"], updates=counters["updates"],
+                               wall_time_s=round(counters["wall_time"], 1),
+                               skipped_updates=counters.get("skipped_updates", 0),
+                               peak_rss_gib=round(peak, 2) if peak is not None else card.peak_rss_gib,
+                               library_versions=checkpoint.library_versions())
 
 
-def _write(path: Path, agent: Agent, card: dict[str, Any], counters: dict[str, Any], rng) -> None:
+def _write(path: Path, agent: Agent, card: TrainingCard, counters: dict[str, Any], rng) -> None:
     try:
         checkpoint.save(path, agent, _card(card, counters), counters, rng)
     except ValueError as e:  # non-finite weights: keep the previous checkpoint
@@ -261,9 +265,9 @@ def main(argv: list[str] | None = None) -> None:
     command = "python -m tpc_core.train " + shlex.join(argv)
     card = train(cfg, args.out, progress=not args.no_progress, tensorboard=not args.no_tensorboard,
                  command=command)
-    last = card["eval"][-1] if card["eval"] else None
-    summary = f", eval return {last['return_mean']:.1f}" if last else ""
-    print(f"done: {card['env_steps']} env steps, {card['updates']} updates, {card['wall_time_s']:.0f} s"
+    last = card.last_eval
+    summary = f", eval return {last.return_mean:.1f}" if last else ""
+    print(f"done: {card.env_steps} env steps, {card.updates} updates, {card.wall_time_s:.0f} s"
           f"{summary}; checkpoint {Path(args.out) / CHECKPOINT}")
 
 

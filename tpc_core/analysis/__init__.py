@@ -11,7 +11,7 @@ CLI (``python -m tpc_core.analyze``) and the app alike (no UI code here).
 - :mod:`.figures`: the PNG figures.
 """
 
-from .evaluation import EvalResult, evaluate_returns, evaluate_splits
+from ..evaluation import EvalResult, evaluate_returns, evaluate_splits
 from .imagination import OpenLoop, open_loop, window_starts
 from .latents import PCA, BackgroundSensitivity, background_sensitivity, fit_pca, project
 from .probes import (

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .evaluation import EvalResult
+from ..evaluation import EvalResult
 from .imagination import OpenLoop
 
 

@@ -82,3 +82,22 @@ def background_sensitivity(reference: np.ndarray, changed: np.ndarray, n_pairs: 
     spread = float(np.linalg.norm(ref[i] - ref[j], axis=-1).mean())
     ratio = paired / spread if spread > 0 else float("inf") if paired > 0 else 0.0
     return BackgroundSensitivity(ratio, paired, spread, m)
+
+
+@dataclass(frozen=True, eq=False)
+class LatentShift:
+    """How the latents of the same states move when only the background changes: the PCA of the reference
+    latents, both sets projected into its axes, and :func:`background_sensitivity` of the pairs."""
+
+    pca: PCA
+    reference: np.ndarray  # (..., K) reference latents in the PCA's axes
+    changed: np.ndarray  # (..., K) the same states under the changed background, same axes
+    sensitivity: BackgroundSensitivity
+
+
+def latent_shift(reference: np.ndarray, changed: np.ndarray, n_components: int = 3, seed: int = 0) -> LatentShift:
+    """The one measurement behind the CLI's ``pca.png``/``analysis.json`` and the app's Latents tab: PCA fitted
+    on the reference latents only (the changed ones are projected, not fitted), and the sensitivity ratio."""
+    pca = fit_pca(reference, n_components)
+    return LatentShift(pca, pca.project(reference), pca.project(changed),
+                       background_sensitivity(reference, changed, seed=seed))

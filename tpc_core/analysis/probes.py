@@ -21,11 +21,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import nn
 
-from ..checkpoint import CheckpointError
+from ..files import CheckpointError, atomic_path, read_safetensors
 from ..nets import ConvDecoder, preprocess
 from ..precision import Precision, resolve
 
@@ -215,30 +214,20 @@ def save_probe(path: str | os.PathLike, probe: Probe, meta: dict[str, Any]) -> P
     strings = {"format": PROBE_FORMAT, "version": str(PROBE_VERSION), "feat_dim": str(probe.feat_dim),
                "depth": str(probe.depth), "channels_last": str(int(probe.channels_last)),
                "precision": probe.precision.name, "meta": json.dumps(meta)}
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=strings)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=strings)
     return path
 
 
 def load_probe(path: str | os.PathLike, precision: str = "auto") -> tuple[Probe, dict[str, Any]]:
     """Read a probe file; a missing, corrupt or foreign file raises :class:`CheckpointError`. The probe decodes
     in ``precision`` (default ``auto``: the fastest on this machine; the fitted one is in ``meta["fit"]``)."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such probe file")
+    strings, tensors = read_safetensors(path, PROBE_FORMAT, str(PROBE_VERSION), kind="probe")
     try:
-        with safe_open(str(path), framework="pt") as f:
-            strings = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-        if strings.get("format") != PROBE_FORMAT or strings.get("version") != str(PROBE_VERSION):
-            raise CheckpointError(f"{path}: not a {PROBE_FORMAT} v{PROBE_VERSION} file")
         probe = Probe(int(strings["feat_dim"]), int(strings["depth"]), resolve(precision))
         probe.load_state_dict(tensors, strict=True)
         meta = json.loads(strings["meta"])
-    except (SafetensorError, OSError, RuntimeError, ValueError, KeyError) as e:
-        if isinstance(e, CheckpointError):
-            raise
+    except (RuntimeError, ValueError, KeyError) as e:
         raise CheckpointError(f"{path}: not a readable probe file: {e}") from e
     return probe.eval(), meta
 

@@ -25,11 +25,12 @@ from typing import Any
 import numpy as np
 
 from ..agent import Agent
+from ..card import TrainingCard
 from ..checkpoint import CheckpointError, load_agent
+from ..evaluation import CLIP_BACKGROUNDS, EvalResult, evaluate_returns
 from . import cache
-from .evaluation import CLIP_BACKGROUNDS, EvalResult, evaluate_returns
 from .imagination import OpenLoop, open_loop, window_starts
-from .latents import PCA, BackgroundSensitivity, background_sensitivity, fit_pca
+from .latents import PCA, BackgroundSensitivity, background_sensitivity, latent_shift
 from .probes import (
     Probe,
     ProbeErrors,
@@ -104,7 +105,7 @@ class CheckpointAnalysis:
 
     checkpoint: Path
     sha256: str
-    card: dict[str, Any]
+    card: TrainingCard | None
     settings: AnalysisSettings
     agent: Agent
     rollout: Rollout  # with .latents
@@ -125,7 +126,7 @@ class CheckpointAnalysis:
 
     @property
     def label(self) -> str:
-        return str(self.card.get("method", self.checkpoint.stem))
+        return str(getattr(self.card, "method", None) or self.checkpoint.stem)
 
     @property
     def latents(self) -> Latents:
@@ -140,7 +141,8 @@ class CheckpointAnalysis:
     def summary(self) -> dict[str, Any]:
         return {
             "checkpoint": str(self.checkpoint), "sha256": self.sha256, "method": self.label,
-            "card": {k: self.card.get(k) for k in ("preset", "method", "task", "background", "seed", "env_steps")},
+            "card": {k: getattr(self.card, k, None) for k in ("preset", "method", "task", "background", "seed",
+                                                               "env_steps")},
             "settings": dataclasses.asdict(self.settings),
             "probe": {"file": self.probe_meta.get("file"), "fit": self.probe_meta.get("fit"),
                       "held_out_errors": dataclasses.asdict(self.probe_errors),
@@ -233,9 +235,10 @@ def _pairs(path: Path, sha: str, agent: Agent, rollout: Rollout, held: np.ndarra
     frames, _ = rerender(agent.cfg.env, rollout.physics[held], rendered, seed=s.seed)
     other = filter_frames(agent, frames, rollout.actions[held])
     ref, chg = (own, other) if reference_is_own else (other, own)
-    pca = fit_pca(ref.features(s.latent), s.pca_components)
-    sens = {k: background_sensitivity(ref.features(k), chg.features(k), seed=s.seed)
-            for k in dict.fromkeys((s.latent, "feat"))}
+    shift = latent_shift(ref.features(s.latent), chg.features(s.latent), s.pca_components, seed=s.seed)
+    pca, sens = shift.pca, {s.latent: shift.sensitivity}
+    if s.latent != "feat":
+        sens["feat"] = background_sensitivity(ref.features("feat"), chg.features("feat"), seed=s.seed)
     cache.save_arrays(file, {"frames": frames, **{f"lat_{k}": v for k, v in other.arrays().items()},
                              "pca_mean": pca.mean, "pca_components": pca.components,
                              "pca_var": pca.explained_variance, "pca_ratio": pca.explained_variance_ratio},
@@ -286,7 +289,7 @@ def analyze_checkpoint(checkpoint: str | os.PathLike, settings: AnalysisSettings
         tick = now
 
     agent = agent if agent is not None else load_agent(path)
-    card = getattr(agent, "card", None) or {}
+    card = getattr(agent, "card", None)
     s = settings
     steps = agent.cfg.env.episode_steps // agent.cfg.env.action_repeat + 1  # frames per episode
     starts = window_starts(steps, s.observe, s.horizon, s.stride)  # range check before any work

@@ -31,6 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tpc_core.files import atomic_path
+
 SPLITS = ("train", "test")
 MAX_FRAMES = 1000
 VIDEO_EXTS = (".mp4", ".avi", ".webm", ".mkv", ".mov")
@@ -180,10 +182,8 @@ def load_source(path: Path, size: int, max_frames: int = MAX_FRAMES) -> np.ndarr
 
 def _write_cache(file: Path, frames: np.ndarray) -> None:
     try:
-        file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = file.with_name(f"{file.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, frames=frames)
-        os.replace(tmp, file)
+        with atomic_path(file) as tmp:
+            np.savez(tmp, frames=frames)
     except OSError as err:
         warnings.warn(f"cannot write clip cache {file}: {err}", stacklevel=3)
 

@@ -1,0 +1,94 @@
+"""The training card: what a run was, what it cost and what it returned, stored in every checkpoint.
+
+A versioned dataclass with a JSON round trip (:meth:`TrainingCard.to_json` / :meth:`TrainingCard.from_json`).
+Version 1 cards (plain dicts, before this class) read as version 2: ``world_model_only`` is then derived from
+their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour learning).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+CARD_VERSION = 2
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of the mode policy during training."""
+
+    env_steps: int
+    return_mean: float
+    return_std: float
+    returns: list[float]
+
+
+@dataclass
+class TrainingCard:
+    """Preset, task, background, seed, env steps, wall time, precision and evaluation returns of one run, with
+    its full config and the command that produced it."""
+
+    preset: str
+    method: str
+    objective: str
+    task: str
+    background: str
+    seed: int
+    eval_split: str
+    config: dict[str, Any]
+    eval: list[Evaluation] = field(default_factory=list)
+    command: str = ""
+    precision: str | None = None  # the resolved precision it trained in (tpc_core.precision)
+    env_steps: int = 0
+    updates: int = 0
+    wall_time_s: float = 0.0
+    skipped_updates: int = 0
+    peak_rss_gib: float | None = None
+    library_versions: dict[str, str] = field(default_factory=dict)
+    world_model_only: bool = False  # no behaviour learning: its evaluation returns are of an untrained actor
+    replay_provenance: dict[str, Any] | None = None  # where given-in-advance episodes came from
+    exported_from: str | None = None
+    version: int = CARD_VERSION
+
+    @property
+    def last_eval(self) -> Evaluation | None:
+        return self.eval[-1] if self.eval else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (fields that are None are left out)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainingCard:
+        """Read a card of any version; unknown keys are a ``ValueError`` naming them."""
+        data = dict(data)
+        version = int(data.pop("version", 1))
+        if version > CARD_VERSION:
+            raise ValueError(f"training card version {version} is newer than this code's {CARD_VERSION}")
+        if version == 1:  # the marker of a world-model-only run was its replay provenance
+            data.setdefault("world_model_only", bool(data.get("replay_provenance")))
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown training card fields: {sorted(unknown)}")
+        data["eval"] = [e if isinstance(e, Evaluation) else Evaluation(**e) for e in data.get("eval", [])]
+        return cls(**data, version=CARD_VERSION)
+
+    @classmethod
+    def for_config(cls, cfg: Any, **fields: Any) -> TrainingCard:
+        """A new card for a run of ``cfg`` (a :class:`tpc_core.config.Config`), ``fields`` set on top."""
+        from .config import to_dict
+
+        base = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name, "task": cfg.env.task,
+                "background": cfg.env.background, "seed": cfg.train.seed,
+                "eval_split": "test" if cfg.env.background == "video" else "train", "config": to_dict(cfg)}
+        return cls.from_dict({**base, **fields, "version": CARD_VERSION})
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainingCard:
+        return cls.from_dict(json.loads(text))

@@ -1,0 +1,171 @@
+"""The paper's four claims, measured on the shipped checkpoints (README "Claims at CPU scale").
+
+    python scripts/claims.py                      # print the table
+    python scripts/claims.py --readme docs/RESULTS.md   # also rewrite the <!-- claims:begin/end --> block
+
+(a) standard background: TPC's return within 20% of Dreamer's at the same budget;
+(b) natural video: TPC's return above Dreamer's by a clear margin (at least 20% higher, evaluated on the
+    test clips), with TPC's reward weight lambda4 = 1 (Dreamer's) and with the paper's lambda4 = 1000 for
+    cartpole in that setting (``PAPER_VIDEO_REWARD``);
+(c) random background: TPC's probe reconstructs the agent better than the background (foreground error below
+    background error) and Dreamer's shows the opposite, from ``python -m tpc_core.analyze`` on the three
+    random-background world models (its ``analysis.json``);
+(d) SPC alone fails where TPC learns: SPC's return below 80% of TPC's on a background where TPC's is at
+    least 20% above random actions' (``--random-return``: the prefill episodes' ``train/return`` in any
+    cartpole run's ``metrics.jsonl``, ~73).
+
+Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
+(``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
+averaged over seeds (n = seeds); runs are the cards of
+``checkpoints/*.safetensors``, ``checkpoints/seeds/`` and ``checkpoints/negbatch/`` with lambda4 = 1 (or 1000
+for the second row of (b)) that interacted with the environment (not the world-model-only runs, not
+``ablations/``). TPC and SPC runs count where their InfoNCE candidates are the paper's (``objective.negatives
+= step``), and again, in a second row of (a) and of standard (d), where they are the whole batch's
+(``batch``); Dreamer has no InfoNCE term and counts in both.
+Every number comes from a card or the analysis JSON; the thresholds are the constants below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..checkpoint import CheckpointError, read_card
+from .blocks import rewrite_block
+from .evaluation import RESULTS, comparable, current, load_results, negatives_of
+
+ROOT = Path(__file__).resolve().parents[2]
+WITHIN = 0.2  # (a): |TPC / Dreamer - 1| <= WITHIN
+MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN and TPC learns
+PAPER_VIDEO_REWARD = 1000.0  # the paper's lambda4 for cartpole swingup on natural backgrounds (appendix)
+ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
+ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
+                                                       for m in ("tpc", "spc", "dreamer"))
+               + " --background random --policy random --eval-episodes 0 --out assets/analysis/cartpole_random")
+#: The rows of (a) and (d) whose TPC and SPC runs drew their InfoNCE candidates from the whole batch
+#: (``--objective.negatives batch``) instead of the paper's same-step sequences.
+BATCH_ROW = "the same, TPC and SPC with InfoNCE negatives from the whole batch (`--objective.negatives batch`)"
+# random actions: the world-model-only runs never trained an actor, and every model then sees the same episodes
+
+
+def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup",
+                  reward_scale: float = 1.0, negatives: str = "step"
+                  ) -> dict[tuple[str, str], list[tuple[float, int]]]:
+    """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder`` trained
+    with reward weight ``reward_scale`` and, for TPC and SPC, InfoNCE candidates ``negatives``: the
+    many-episode evaluation of ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very
+    file, else the card's final (one-episode) evaluation."""
+    out: dict[tuple[str, str], list[tuple[float, int]]] = {}
+    for path in comparable(folder):
+        try:
+            card = read_card(path)
+        except CheckpointError:
+            continue
+        scales = card.config.get("objective", {}).get("scales", {})
+        if (card.task != task or card.world_model_only or not card.eval
+                or scales.get("reward", 1.0) != reward_scale or negatives_of(card) not in (None, negatives)):
+            continue
+        entry = current(results or {}, path)
+        value = ((float(entry["mean"]), int(entry["episodes"])) if entry
+                 else (float(card.eval[-1].return_mean), len(card.eval[-1].returns or [0])))
+        out.setdefault((card.method, card.background), []).append(value)
+    return out
+
+
+def _stat(runs: list[tuple[float, int]] | None) -> str:
+    if not runs:
+        return "not trained yet"
+    values, episodes = [r for r, _ in runs], sorted({e for _, e in runs})
+    spread = f" +- {np.std(values):.1f}" if len(values) > 1 else ""  # a std over one seed says nothing
+    return (f"{_mean(runs):.1f}{spread} (n={len(values)}, "
+            f"{'/'.join(map(str, episodes))} episode{'s' if episodes != [1] else ''} each)")
+
+
+def _mean(runs: list[tuple[float, int]]) -> float:
+    return float(np.mean([r for r, _ in runs]))
+
+
+def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, float | None]:
+    a, b = runs.get((num, background)), runs.get((den, background))
+    text = f"{num} {_stat(a)}; {den} {_stat(b)}"
+    if not a or not b:
+        return text, None
+    ratio = _mean(a) / max(_mean(b), 1e-8)
+    return f"{text}; ratio {ratio:.2f}", ratio
+
+
+def probe_claim(analysis: Path) -> tuple[str, str]:
+    """Claim (c) from an analysis JSON: each method's held-out probe foreground vs background error."""
+    if not analysis.exists():
+        return "not measured yet", "n/a"
+    doc = json.loads(analysis.read_text())
+    errs = {c["card"]["method"]: c["probe"]["held_out_errors"] for c in doc["checkpoints"]}
+    text = "; ".join(f"{m} fg {e['foreground']:.4f} / bg {e['background']:.4f}" for m, e in errs.items())
+    if doc["checkpoints"]:  # what a probe that ignores its input gets on the same held-out frames
+        first = doc["checkpoints"][0]["probe"]
+        base = first["mean_frame_errors"]
+        text += (f" (mean frame, no information: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
+                 f"probe MSE on {first['held_out_errors'].get('frames', '?')} held-out frames, n=1 world model "
+                 "per method)")
+    if "tpc" not in errs or "dreamer" not in errs:
+        return text, "n/a"
+    holds = (errs["tpc"]["foreground"] < errs["tpc"]["background"]
+             and errs["dreamer"]["foreground"] > errs["dreamer"]["background"])
+    return text, "holds" if holds else "does not hold"
+
+
+def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None
+           ) -> list[tuple[str, str, str]]:
+    """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
+    runs = final_returns(folder, results)
+    batch = final_returns(folder, results, negatives="batch")
+    rows = []
+    for label, source in (("(a) standard: TPC within 20% of Dreamer", runs), (f"(a) {BATCH_ROW}", batch)):
+        text, r = _ratio_claim(source, "none", "tpc", "dreamer")
+        rows.append((label, text, "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+    paper_tpc = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD).get(("tpc", "video"))
+    for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
+                       (f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward "
+                        "weight 1)", paper_tpc)):
+        text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
+        rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
+    for label, bg, source in (("(d) standard: SPC below 80% of TPC", "none", runs), (f"(d) {BATCH_ROW}", "none", batch),
+                              ("(d) natural video: SPC below 80% of TPC", "video", runs)):
+        text, r = _ratio_claim(source, bg, "spc", "tpc")
+        tpc = source.get(("tpc", bg))
+        learns = bool(tpc) and _mean(tpc) >= (1 + MARGIN) * random_return
+        verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
+                   else "holds" if r <= 1 - MARGIN else "does not hold")
+        rows.append((label, text, verdict))
+    return rows
+
+
+def table(rows: list[tuple[str, str, str]]) -> str:
+    head = "| claim | measured (final policy's return, mean +- std over seeds) | verdict |\n|---|---|---|"
+    return "\n".join([head, *(f"| {c} | {t} | {v} |" for c, t, v in rows)])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
+    p.add_argument("--analysis", type=Path, default=ANALYSIS,
+                   help=f"analysis.json of the random-background world models (made by: {ANALYZE_CMD}).")
+    p.add_argument("--evaluation", type=Path, default=RESULTS,
+                   help="Many-episode returns from scripts/evaluate_checkpoints.py (used where current).")
+    p.add_argument("--random-return", type=float, default=73.0,
+                   help="Return of random actions on the task, the level TPC must clear to count as learning (d).")
+    p.add_argument("--readme", type=Path, default=None, help="Also rewrite the claims block of this file.")
+    args = p.parse_args()
+    text = table(claims(args.checkpoints, args.analysis, args.random_return, load_results(args.evaluation)))
+    print(text)
+    if args.readme:
+        rewrite_block(args.readme, "claims", text)
+        print(f"rewrote the claims block of {args.readme}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""Evaluation curves of several runs (seeds) from their training cards: a table, a target check and a figure.
+
+    python scripts/learning_curves.py runs/shipped/tpc_cartpole_none_s0 runs/seeds/tpc_cartpole_none_s1 \
+        --target 250 --out assets/curves/tpc_cartpole_none.png
+    python scripts/learning_curves.py checkpoints/tpc_cartpole_none_s0.safetensors checkpoints/seeds/*.safetensors \
+        --target 250 --out assets/curves/tpc_cartpole_none_cpu.png --readme docs/RESULTS.md --name tpc_cartpole_none
+
+Each argument is a run folder (its ``checkpoint.safetensors``) or a checkpoint file. Every number printed
+comes from the cards the training runs wrote; nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..checkpoint import read_card
+from ..config import setting
+from .blocks import rewrite_block
+
+
+def card_of(path: Path) -> dict:
+    """A run's training card as plain data (the curves read its evaluations and config)."""
+    return read_card(path / "checkpoint.safetensors" if path.is_dir() else path).to_dict()
+
+
+def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict]:
+    """``{label: card}``; default label ``<method> s<seed>`` (suffixed by the file name when labels repeat)."""
+    if labels is not None and len(labels) != len(paths):
+        raise SystemExit(f"--labels has {len(labels)} names for {len(paths)} runs")
+    out: dict[str, dict] = {}
+    for i, p in enumerate(paths):
+        card = card_of(p)
+        label = labels[i] if labels else f"{card.get('method')} s{card.get('seed')}"
+        if label in out:
+            label = f"{label} ({p.stem if p.is_file() else p.name})"
+        out[label] = card
+    return out
+
+
+def one_setting(cards: dict[str, dict]) -> bool:
+    """Whether the runs differ only in their seed (cards without a config, e.g. hand-made ones, count as one
+    setting), so that a mean over them is a mean over seeds."""
+    settings = [setting(c["config"], ("steps", "device", "threads", "seed")) if "config" in c else None
+                for c in cards.values()]
+    return all(s == settings[0] for s in settings)
+
+
+def table(cards: dict[str, dict]) -> str:
+    """Evaluation return per env step, one column per run; a mean +- std column when the runs are seeds of one
+    setting (a mean over different settings would mean nothing)."""
+    steps = sorted({e["env_steps"] for c in cards.values() for e in c.get("eval", [])})
+    many = len(cards) > 1 and one_setting(cards)
+    head = ("| env steps | " + " | ".join(cards) + (" | mean +- std" if many else "") + " |\n|"
+            + "---|" * (len(cards) + 1 + many))
+    rows = []
+    for s in steps:
+        cells, values = [], []
+        for c in cards.values():
+            hit = [e["return_mean"] for e in c.get("eval", []) if e["env_steps"] == s]
+            cells.append(f"{hit[0]:.1f}" if hit else "-")
+            values += hit[:1]
+        if many:
+            cells.append(f"{np.mean(values):.1f} +- {np.std(values):.1f}" if len(values) == len(cards) else "-")
+        rows.append(f"| {s // 1000}k | " + " | ".join(cells) + " |")
+    walls = " | ".join(f"{c.get('wall_time_s', 0) / 60:.0f} min" for c in cards.values())
+    rows.append(f"| wall time | {walls} |" + (" |" if many else ""))
+    return "\n".join([head, *rows])
+
+
+def summary(cards: dict[str, dict], target: float | None) -> str:
+    finals = {k: c["eval"][-1] for k, c in cards.items() if c.get("eval")}
+    lines = [f"{k}: final eval {e['return_mean']:.1f} at {e['env_steps']} env steps; best "
+             f"{max(x['return_mean'] for x in cards[k]['eval']):.1f}" for k, e in finals.items()]
+    if target is not None:
+        hits = sum(e["return_mean"] >= target for e in finals.values())
+        lines.append(f"{hits} of {len(finals)} runs reach a final eval return >= {target:g}")
+    return "\n".join(lines)
+
+
+def figure(cards: dict[str, dict], out: Path, target: float | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+    for label, c in cards.items():
+        ev = c.get("eval", [])
+        ax.plot([e["env_steps"] / 1000 for e in ev], [e["return_mean"] for e in ev], marker="o", ms=3, label=label)
+    if target is not None:
+        ax.axhline(target, color="grey", ls="--", lw=1, label=f"target {target:g}")
+    first = next(iter(cards.values()))
+    ax.set(xlabel="env steps (k)", ylabel="eval return",
+           title=f"{first.get('task')} / {first.get('background')} / preset {first.get('preset')}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", type=Path, help="Run folders or checkpoint files.")
+    p.add_argument("--labels", nargs="+", default=None, help="One name per run (default: method and seed).")
+    p.add_argument("--target", type=float, default=None, help="Return to count the runs reaching it.")
+    p.add_argument("--out", type=Path, default=None, help="Write the curves to this PNG.")
+    p.add_argument("--readme", type=Path, default=None,
+                   help="Also rewrite the block between <!-- curves:NAME:begin/end --> markers of this file.")
+    p.add_argument("--name", default="main", help="NAME of the README block (see --readme).")
+    args = p.parse_args()
+    missing = [str(r) for r in args.runs if not r.exists()]
+    if missing:
+        raise SystemExit(f"not found: {', '.join(missing)}")
+    cards = curves(args.runs, args.labels)
+    text = table(cards) + "\n\n" + summary(cards, args.target).replace("\n", "; ") + "."
+    print(text)
+    if args.out:
+        figure(cards, args.out, args.target)
+        print(f"wrote {args.out}")
+    if args.readme:
+        image = f"\n\n![curves]({args.out.relative_to(args.readme.parent)})" if args.out else ""
+        rewrite_block(args.readme, f"curves:{args.name}", text + image)
+        print(f"rewrote the {args.name} block of {args.readme}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""Evaluate shipped checkpoints over many episodes (a training run evaluates one episode per 10k env steps).
+
+    python scripts/evaluate_checkpoints.py                     # the runs scripts/claims.py compares
+    python scripts/evaluate_checkpoints.py checkpoints/x.safetensors --episodes 20
+
+The mode policy's undiscounted return over ``--episodes`` seeded episodes, on the split the run's card was
+evaluated on during training (the held-out test clips for natural video). Results go to
+``assets/evaluation.json``, keyed by the checkpoint's path and stamped with its sha256: an entry whose file
+has changed, or that used other settings, is recomputed; the others are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from ..analysis.cache import checkpoint_hash
+from ..card import TrainingCard
+from ..checkpoint import load_agent
+from ..evaluation import evaluate_returns
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "assets" / "evaluation.json"
+
+
+def comparable(folder: Path) -> list[Path]:
+    """The checkpoints claims.py compares: ``folder/*.safetensors`` and those of its ``seeds/`` and
+    ``negbatch/`` (TPC and SPC with ``--objective.negatives batch``) subfolders."""
+    found = [p for sub in (".", "seeds", "negbatch") for p in (folder / sub).glob("*.safetensors")]
+    return sorted(p for p in found if ".probe-" not in p.name)
+
+
+def negatives_of(card: TrainingCard) -> str | None:
+    """The InfoNCE candidate set of a TPC-family run (``objective.negatives``; cards from before the option
+    hold the paper's ``"step"``), ``None`` for objectives without it (Dreamer, CVRL)."""
+    objective = card.config.get("objective", {})
+    return objective.get("negatives", "step") if objective.get("name", "tpc") == "tpc" else None
+
+
+def key_of(path: Path) -> str:
+    """The results' key of a checkpoint: its path relative to the repository (absolute outside it)."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def load_results(path: Path = RESULTS) -> dict[str, dict]:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def current(results: dict[str, dict], path: Path) -> dict | None:
+    """The stored result of ``path`` when it was computed on this very file, else None."""
+    entry = results.get(key_of(path))
+    return entry if entry and entry.get("sha256") == checkpoint_hash(path) else None
+
+
+def evaluate(path: Path, episodes: int, seed: int, progress: bool = True) -> dict:
+    agent = load_agent(path)
+    card = agent.card
+    split = card.eval_split
+    tick = time.perf_counter()
+    res = evaluate_returns(agent, agent.cfg.env, episodes, split=split, seed=seed,
+                           progress=progress)
+    return {"sha256": checkpoint_hash(path), "method": card.method, "background": card.background,
+            "split": split, "episodes": episodes, "seed": seed, "mean": res.mean, "std": res.std,
+            "returns": res.returns.round(2).tolist(), "seconds": round(time.perf_counter() - tick, 1)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", nargs="*", type=Path, help="Default: the comparable shipped checkpoints.")
+    p.add_argument("--episodes", type=int, default=10, help="Evaluation episodes per checkpoint.")
+    p.add_argument("--seed", type=int, default=10_000, help="Seed of the evaluation environments.")
+    p.add_argument("--out", type=Path, default=RESULTS, help="The results JSON (updated in place).")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads.")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args()
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    torch.set_num_threads(args.threads)
+    paths = args.checkpoints or comparable(ROOT / "checkpoints")
+    missing = [str(c) for c in paths if not c.is_file()]
+    if missing:
+        p.error(f"not found: {', '.join(missing)}")
+    results = load_results(args.out)
+    for path in paths:
+        entry = current(results, path)
+        if entry and entry["episodes"] == args.episodes and entry["seed"] == args.seed:
+            print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
+            continue
+        entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress)
+        results[key_of(path)] = entry
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(dict(sorted(results.items())), indent=1) + "\n")  # after each: resumable
+        print(f"{key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} over {args.episodes} episodes "
+              f"({entry['split']} split, {entry['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

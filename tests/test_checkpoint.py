@@ -12,7 +12,7 @@ from safetensors.torch import save_file
 from tpc_core import checkpoint
 from tpc_core.agent import Agent
 from tpc_core.checkpoint import CheckpointError
-from tpc_core.config import make_config
+from tpc_core.config import make_config, to_dict
 
 
 def _agent(method="tpc"):
@@ -35,7 +35,7 @@ def test_round_trip_restores_weights_optimiser_and_rng(tmp_path):
     rng.random(3)
     path = checkpoint.save(tmp_path / "a.safetensors", agent, {"task": "x"}, {"updates": 1}, rng)
     loaded, card, counters, rng2 = checkpoint.load(path, resume=True)
-    assert card == {"task": "x"} and counters == {"updates": 1} and loaded.updates == 1
+    assert card.task == "x" and card.config == to_dict(agent.cfg) and counters == {"updates": 1} and loaded.updates == 1
     for k, v in agent.state_dict().items():
         assert torch.equal(v, loaded.state_dict()[k]), k
     a, b = agent.optims["model"].state_dict(), loaded.optims["model"].state_dict()

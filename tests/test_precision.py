@@ -119,7 +119,7 @@ def test_a_resumed_run_keeps_its_precision_unless_told_otherwise(tmp_path):
     out = tmp_path / "run"
     train(make_config("debug", "tpc", train={"steps": 80, "precision": "fp32-cl"}), out, progress=False,
           tensorboard=False)
-    assert checkpoint.read_card(out / CHECKPOINT)["precision"] == "fp32-cl"
+    assert checkpoint.read_card(out / CHECKPOINT).precision == "fp32-cl"
     # resumed with the preset's value ("auto"): the precision it started with
     card = train(make_config("debug", "tpc", train={"steps": 120, "precision": "auto"}), out, progress=False,
                  tensorboard=False)
@@ -135,7 +135,11 @@ def test_a_resumed_run_keeps_its_precision_unless_told_otherwise(tmp_path):
 
 
 def test_a_checkpoint_from_before_auto_resumes_in_its_stored_precision():
+    from tpc_core.card import TrainingCard
+
     cfg = make_config("debug", "tpc", train={"precision": "bf16-conv"})
-    assert checkpoint.run_precision({}, cfg) == "bf16-conv"
-    assert checkpoint.run_precision({"precision": "fp32-cl"}, make_config("debug", "tpc")) == "fp32-cl"
-    assert checkpoint.run_precision({}, make_config("debug", "tpc", train={"precision": "auto"})) == "auto"
+    assert checkpoint.run_precision(TrainingCard.for_config(cfg), cfg) == "bf16-conv"  # an old card: no precision
+    plain = make_config("debug", "tpc")
+    assert checkpoint.run_precision(TrainingCard.for_config(plain, precision="fp32-cl"), plain) == "fp32-cl"
+    auto = make_config("debug", "tpc", train={"precision": "auto"})
+    assert checkpoint.run_precision(TrainingCard.for_config(auto), auto) == "auto"

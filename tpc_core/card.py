@@ -21,8 +21,8 @@ class Evaluation:
 
     env_steps: int
     return_mean: float
-    return_std: float
-    returns: list[float]
+    return_std: float = 0.0
+    returns: list[float] = field(default_factory=list)  # one per episode
 
 
 @dataclass
@@ -87,6 +87,7 @@ class TrainingCard:
         base = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name, "task": cfg.env.task,
                 "background": cfg.env.background, "seed": cfg.train.seed,
                 "eval_split": "test" if cfg.env.background == "video" else "train", "config": to_dict(cfg)}
+        fields.setdefault("world_model_only", bool(fields.get("replay_provenance")))
         return cls.from_dict({**base, **fields, "version": CARD_VERSION})
 
     @classmethod

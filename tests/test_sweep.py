@@ -79,13 +79,14 @@ def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when
 def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     path = _sweep_file(tmp_path, '[[run]]\nname = "long"\npreset = "debug"\nsteps = 600\n')
     metrics = tmp_path / "runs" / "long" / "metrics.jsonl"
+    log = (tmp_path / "sweep.log").open("w")  # a file, not a pipe nobody reads
     proc = subprocess.Popen([*NETNS, "sh", "-c", f'ip link set lo up; exec {sys.executable} -m tpc_core.sweep {path}'],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=log, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.time() + 300
         while time.time() < deadline:
             ck = tmp_path / "runs" / "long" / "checkpoint.safetensors"
-            if ck.exists() and checkpoint.read_card(ck)["env_steps"] >= 160:
+            if ck.exists() and checkpoint.read_card(ck).env_steps >= 160:
                 break
             time.sleep(1)
         else:
@@ -95,7 +96,7 @@ def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    stopped_at = checkpoint.read_card(tmp_path / "runs" / "long" / "checkpoint.safetensors")["env_steps"]
+    stopped_at = checkpoint.read_card(tmp_path / "runs" / "long" / "checkpoint.safetensors").env_steps
     assert 160 <= stopped_at < 600 and not (tmp_path / "ck" / "long.safetensors").exists()
     time.sleep(3)  # the killed training process is gone with its Ray worker: nothing writes any more
     size = metrics.stat().st_size
@@ -103,7 +104,7 @@ def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     assert metrics.stat().st_size == size
     res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path}")
     assert res.returncode == 0, res.stdout + res.stderr[-3000:]
-    assert checkpoint.read_card(tmp_path / "ck" / "long.safetensors")["env_steps"] == 600
+    assert checkpoint.read_card(tmp_path / "ck" / "long.safetensors").env_steps == 600
     starts = [json.loads(x) for x in metrics.read_text().splitlines() if '"event": "start"' in x]
     assert len(starts) == 2 and starts[0]["env_steps"] == 0 and starts[1]["env_steps"] >= stopped_at
 
@@ -142,9 +143,9 @@ def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port):
     assert order.index("tpc_s0") < order.index("tpc_random_wm")
     # trained on the shared episodes (2 policy + 1 random, re-rendered under the random background), model only
     wm = checkpoint.read_card(tmp_path / "ck" / "tpc_random_wm.safetensors")
-    prov = wm["replay_provenance"]
+    prov = wm.replay_provenance
     assert prov["rendered_with"] == "random" and prov["acted_on"] == "none" and len(prov["returns"]) == 3
-    assert wm["background"] == "random" and wm["updates"] == 3 and wm["env_steps"] == 4 * 40
+    assert wm.background == "random" and wm.updates == 3 and wm.env_steps == 4 * 40
 
 
 @pytest.mark.parametrize("body, message", [

@@ -64,12 +64,13 @@ def test_auto_is_bf16_conv_where_bf16_is_native(machine):
 
 def test_auto_is_cached_per_machine(machine, tmp_path):
     probes = machine(AVX2, {"fp32": 1.0, "fp32-cl": 0.6})
-    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2
-    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2  # from the cache: no second probe
+    n = 2 * precision.ROUNDS  # two candidates, interleaved rounds
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == n
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == n  # from the cache: no second probe
     record = next(iter(json.loads((tmp_path / "cache" / "precision.json").read_text()).values()))
     assert record["choice"] == "fp32-cl" and record["seconds"] == {"fp32": 1.0, "fp32-cl": 0.6}
     machine(AMX, {"fp32": 1.0, "fp32-cl": 0.6, "bf16-conv": 0.3})  # another machine: its own entry
-    assert precision.resolve("auto") == "bf16-conv" and len(probes) == 5
+    assert precision.resolve("auto") == "bf16-conv" and len(probes) == n + 3 * precision.ROUNDS
 
 
 def test_the_real_probe_is_short_and_picks_a_candidate(tmp_path, monkeypatch):

@@ -12,8 +12,8 @@ Values of ``train.precision``:
 - ``auto``: the fastest of the above on this machine (:func:`resolve`). On CUDA it is ``fp32`` (the paper's).
 
 ``auto`` is resolved once per machine: the CPU flags say whether bf16 is native (if not, ``bf16-conv`` is
-never a candidate); a short measured probe (a depth-16 encoder forward + backward on 64 frames per
-candidate, ~0.3 s) picks the fastest candidate, with a 5% margin in favour of the simpler layout. The result is
+never a candidate); a short measured probe (a depth-16 encoder forward + backward on 128 frames per
+candidate, best of 3 interleaved rounds, ~1 s) picks the fastest candidate, with a 5% margin in favour of the simpler layout. The result is
 cached under ``$TPC_CACHE_DIR`` (default ``~/.cache/tpc``), keyed by CPU model, flags, torch version and
 thread count.
 """
@@ -38,6 +38,8 @@ RESOLVED = ("fp32", "fp32-cl", "bf16-conv")
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 #: A candidate must beat the simpler one (earlier in :data:`RESOLVED`) by this factor to be chosen.
 MARGIN = 1.05
+#: Interleaved measuring rounds of the probe (the best time of each candidate counts).
+ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,7 @@ def candidates(info: CpuInfo) -> tuple[str, ...]:
     return RESOLVED if info.native_bf16 else ("fp32", "fp32-cl")
 
 
-def probe_seconds(name: str, frames: int = 64, repeats: int = 2) -> float:
+def probe_seconds(name: str, frames: int = 128, repeats: int = 1) -> float:
     """Best-of-``repeats`` seconds of a depth-16 encoder's forward + backward on ``frames`` 64x64 frames in
     precision ``name`` (the measured probe of :func:`resolve`; one warm-up pass first)."""
     from .nets import ConvEncoder, preprocess
@@ -145,7 +147,10 @@ def measure(info: CpuInfo | None = None) -> dict[str, Any]:
     """Probe every candidate of this CPU; the record :func:`resolve` caches (choice, seconds, CPU)."""
     info = info or cpu_info()
     names = candidates(info)
-    seconds = {n: probe_seconds(n) for n in names}
+    seconds = {n: float("inf") for n in names}
+    for _ in range(ROUNDS):  # interleaved rounds, best of each: a burst of load elsewhere hits every candidate
+        for n in names:
+            seconds[n] = min(seconds[n], probe_seconds(n))
     choice = names[0]
     for n in names[1:]:  # each later candidate must beat the current choice by the margin
         if seconds[n] * MARGIN < seconds[choice]:

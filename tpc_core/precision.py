@@ -13,9 +13,9 @@ Values of ``train.precision``:
 
 ``auto`` is resolved once per machine: the CPU flags say whether bf16 is native (if not, ``bf16-conv`` is
 never a candidate); a short measured probe (a depth-16 encoder forward + backward on 128 frames per
-candidate, best of 3 interleaved rounds, ~1 s) picks the fastest candidate, with a 5% margin in favour of the simpler layout. The result is
-cached under ``$TPC_CACHE_DIR`` (default ``~/.cache/tpc``), keyed by CPU model, flags, torch version and
-thread count.
+candidate, best of 3 interleaved rounds, ~1 s) picks the fastest candidate, with a 5% margin in favour of the
+simpler layout. The result is cached under ``$TPC_CACHE_DIR`` (default ``~/.cache/tpc``), keyed by CPU model,
+flags, torch version and thread count.
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ comes from the cards the training runs wrote; nothing is typed in by hand.
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -123,7 +124,7 @@ def main() -> None:
         figure(cards, args.out, args.target)
         print(f"wrote {args.out}")
     if args.readme:
-        image = f"\n\n![curves]({args.out.relative_to(args.readme.parent)})" if args.out else ""
+        image = f"\n\n![curves]({Path(os.path.relpath(args.out, args.readme.parent)).as_posix()})" if args.out else ""
         rewrite_block(args.readme, f"curves:{args.name}", text + image)
         print(f"rewrote the {args.name} block of {args.readme}")
 

@@ -136,7 +136,8 @@ def obs_inputs(agent: Agent, frames: np.ndarray, chunk: int = 1024) -> tuple[np.
     embeds, inputs = [], []
     with torch.no_grad():
         for i in range(0, len(flat), chunk):
-            x = torch.as_tensor(flat[i:i + chunk], device=agent.device)
+            block = flat[i:i + chunk]  # cached frames are memory-mapped read-only: torch gets its own copy
+            x = torch.as_tensor(block if block.flags.writeable else block.copy(), device=agent.device)
             embed = agent.wm.embed(preprocess(x))
             embeds.append(embed.cpu().numpy())
             inputs.append(agent.wm.obs_input(embed).cpu().numpy())

@@ -428,7 +428,7 @@ def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
 class Table:
     """The live table: one line per run (state, env steps, env fps, last return, node)."""
 
-    def __init__(self, sweep: Sweep, specs: list[RunSpec], stream=sys.stderr):
+    def __init__(self, specs: list[RunSpec], stream=sys.stderr):
         self.stream, self.width = stream, max(len(s.name) for s in specs)
         self.rows: dict[str, dict[str, Any]] = {s.name: {"state": "queued", "steps": s.config.train.steps}
                                                 for s in specs}
@@ -496,7 +496,7 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
             done.add(s.name)
         else:
             todo.append(s)
-    table = Table(sweep, specs, stream)
+    table = Table(specs, stream)
     for name in done:
         table.update(name, {"state": "skipped", "env_steps": None})
     if not todo:

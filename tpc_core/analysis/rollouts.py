@@ -153,8 +153,9 @@ def filter_inputs(agent: Agent, inputs: np.ndarray, actions: np.ndarray, embed: 
     if inputs.shape[:2] != actions.shape[:2]:
         raise ValueError(f"inputs {inputs.shape[:2]} and actions {actions.shape[:2]} differ in (episodes, steps)")
     rssm, device = agent.wm.rssm, agent.device
-    obs_in = torch.as_tensor(inputs, dtype=torch.float32, device=device).transpose(0, 1)
-    act = torch.as_tensor(actions, dtype=torch.float32, device=device).transpose(0, 1)
+    # copies: the arrays may be memory-mapped read-only cache entries
+    obs_in = torch.tensor(np.asarray(inputs), dtype=torch.float32, device=device).transpose(0, 1)
+    act = torch.tensor(np.asarray(actions), dtype=torch.float32, device=device).transpose(0, 1)
     out = []
     with torch.no_grad():
         state = rssm.initial(obs_in.shape[1], device)

@@ -16,9 +16,7 @@ def main() -> None:
     p.add_argument("source", type=Path, help="A run's checkpoint.safetensors.")
     p.add_argument("target", type=Path, help="Where the compact file goes (e.g. checkpoints/NAME.safetensors).")
     args = p.parse_args()
-    agent, card, counters, _ = checkpoint.load(args.source)
-    card.exported_from = str(args.source)
-    path = checkpoint.save(args.target, agent, card, counters, optimizer=False, half=True)
+    path, card = checkpoint.export(args.source, args.target)
     print(f"{path}: {path.stat().st_size / 1e6:.1f} MB (from {args.source.stat().st_size / 1e6:.1f} MB); "
           f"{card.method} {card.task} {card.background} seed {card.seed}, {card.env_steps} env steps")
 

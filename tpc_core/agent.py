@@ -57,12 +57,12 @@ class Imagination(NamedTuple):
 class WorldModel(nn.Module):
     """Encoder, RSSM, reward head, and the objective's extra parts (Dreamer's decoder, CVRL's critic W)."""
 
-    def __init__(self, cfg: Config, action_dim: int, precision: Precision | None = None):
+    def __init__(self, cfg: Config, action_dim: int, precision: Precision):
+        """``precision``: the resolved precision of the conv nets (the Agent resolves ``cfg.train.precision``)."""
         super().__init__()
         m, o = cfg.model, cfg.objective
         self.cfg = cfg
-        # the resolved precision of the conv nets (tpc_core.precision); the config may say "auto"
-        self.precision = precision or Precision(resolve(cfg.train.precision, "cpu"))
+        self.precision = precision
         self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
         self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
                          o.posterior, m.min_std, o.smoothing)

@@ -82,11 +82,11 @@ class TrainingCard:
     @classmethod
     def for_config(cls, cfg: Any, **fields: Any) -> TrainingCard:
         """A new card for a run of ``cfg`` (a :class:`tpc_core.config.Config`), ``fields`` set on top."""
-        from .config import to_dict
+        from .config import eval_split, to_dict
 
         base = {"preset": cfg.preset, "method": cfg.method, "objective": cfg.objective.name, "task": cfg.env.task,
                 "background": cfg.env.background, "seed": cfg.train.seed,
-                "eval_split": "test" if cfg.env.background == "video" else "train", "config": to_dict(cfg)}
+                "eval_split": eval_split(cfg), "config": to_dict(cfg)}
         fields.setdefault("world_model_only", bool(fields.get("replay_provenance")))
         return cls.from_dict({**base, **fields, "version": CARD_VERSION})
 

@@ -167,8 +167,17 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     return agent, card, counters, rng
 
 
+def export(source: str | os.PathLike, target: str | os.PathLike, exported_from: str | None = None
+           ) -> tuple[Path, TrainingCard]:
+    """A run's checkpoint as a compact, act-only file (float16 weights, no optimiser state) whose card names
+    ``exported_from`` (default: ``source``)."""
+    agent, card, counters, _ = load(source)
+    card.exported_from = str(source) if exported_from is None else exported_from
+    return save(target, agent, card, counters, optimizer=False, half=True), card
+
+
 def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu") -> Agent:
     """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`)."""
-    agent = load(path, device=device)[0]
-    agent.card = read_card(path)  # a TrainingCard
+    agent, card, _, _ = load(path, device=device)
+    agent.card = card  # a TrainingCard
     return agent.eval()

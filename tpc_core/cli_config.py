@@ -61,21 +61,23 @@ def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("
     walk(default, "", parser.add_argument_group("config"))
 
 
+def put(tree: dict[str, Any], path: str, value: Any) -> None:
+    """Set the dotted ``path`` (``"objective.scales.reward"``) in a nested dict of config changes."""
+    node = tree
+    *parents, leaf = path.split(".")
+    for p in parents:
+        node = node.setdefault(p, {})
+    node[leaf] = value
+
+
 def overrides_from(args: argparse.Namespace, extra: list[str]) -> dict[str, Any]:
     """Nested dict of the flags given on the command line, plus ``--a.b.KEY VALUE`` dict entries."""
     out: dict[str, Any] = {}
 
-    def put(path: str, value: Any) -> None:
-        node = out
-        *parents, leaf = path.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-
     for key, value in vars(args).items():
         if "." in key or key in ("env", "model", "objective", "behavior", "train"):
             if value is not None:
-                put(key, value)
+                put(out, key, value)
     it = iter(extra)
     for token in it:
         if not token.startswith("--") or token.count(".") < 2:
@@ -84,7 +86,7 @@ def overrides_from(args: argparse.Namespace, extra: list[str]) -> dict[str, Any]
             value = next(it)
         except StopIteration:
             raise SystemExit(f"{token} needs a value") from None
-        put(token[2:], float(value))
+        put(out, token[2:], float(value))
     return out
 
 

@@ -345,6 +345,11 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
     return validate(cfg)
 
 
+def eval_split(cfg: Config) -> str:
+    """Evaluation uses the held-out clips where the background has clip sets."""
+    return "test" if cfg.env.background == "video" else "train"
+
+
 def to_dict(cfg: Config) -> dict[str, Any]:
     """Plain JSON-able dict of a config."""
     return dataclasses.asdict(cfg)

@@ -64,7 +64,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .config import PRESETS, Config, make_config
+from .cli_config import merge_dict_overrides, put
+from .config import BACKGROUND_NAMES, METHODS, PRESETS, TASKS, Config, make_config
 from .files import write_bytes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -170,8 +171,6 @@ def _cli_value(value: Any) -> str:
 def _resolve_run(values: dict[str, Any], sweep: Sweep, threads: int, where: str,
                  export_names: set[str]) -> RunSpec:
     """Check one run's fields and build its config (the config's own validation) and train arguments."""
-    from .envs import BACKGROUNDS, TASKS
-
     paths = _config_paths()
     known_dicts = {p for p, v in paths.items() if isinstance(v, dict)}
     for key in values:
@@ -187,12 +186,15 @@ def _resolve_run(values: dict[str, Any], sweep: Sweep, threads: int, where: str,
     preset, method = values.get("preset", "cpu"), values.get("method", "tpc")
     if preset not in PRESETS:
         raise SweepError(f"{where}: unknown preset {preset!r}; valid: {', '.join(PRESETS)}")
+    if method not in METHODS:
+        raise SweepError(f"{where}: unknown method {method!r}; valid: {', '.join(METHODS)}")
+    base = make_config(preset, method)
     task = values.get("task")
     if task is not None and task not in TASKS:
         raise SweepError(f"{where}: unknown task {task!r}; valid: {', '.join(TASKS)}")
     background = values.get("background")
-    if background is not None and background not in BACKGROUNDS:
-        raise SweepError(f"{where}: unknown background {background!r}; valid: {', '.join(BACKGROUNDS)}")
+    if background is not None and background not in BACKGROUND_NAMES:
+        raise SweepError(f"{where}: unknown background {background!r}; valid: {', '.join(BACKGROUND_NAMES)}")
     run_threads = values.get("threads", threads)
     if not isinstance(run_threads, int) or not 1 <= run_threads <= 256:
         raise SweepError(f"{where}: threads must be an integer from 1 to 256, got {run_threads!r}")
@@ -212,17 +214,12 @@ def _resolve_run(values: dict[str, Any], sweep: Sweep, threads: int, where: str,
     flags: list[str] = []
     fields = {k: v for k, v in values.items() if k not in ("name", "preset", "method", "threads", "replay")}
     if replay is not None:  # the copied episodes are the prefill; the model-only updates run at once
-        base = make_config(preset, method)
         episodes = replay.episodes + replay.random_episodes
         fields.update({"train.prefill_episodes": episodes, "train.pretrain_updates": replay.updates,
                        "steps": (episodes + 1) * base.env.episode_steps})
     for key, value in fields.items():
         path = SHORTCUTS.get(key, key)
-        node = changes
-        *parents, leaf = path.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
+        put(changes, path, value)
         flags += [f"--{path}", _cli_value(value)]
     out = f"{sweep.runs_dir}/{name}"
     flags += ["--train.threads", str(run_threads)]
@@ -235,9 +232,7 @@ def _resolve_run(values: dict[str, Any], sweep: Sweep, threads: int, where: str,
         if not ok or (isinstance(value, bool) and not isinstance(default, bool)):
             raise SweepError(f"{where}: {key} must be a {type(default).__name__}, got {value!r}")
     try:
-        from .cli_config import merge_dict_overrides
-
-        cfg = make_config(preset, method, **merge_dict_overrides(make_config(preset, method), changes))
+        cfg = make_config(preset, method, **merge_dict_overrides(base, changes))
     except (ValueError, TypeError, SystemExit) as e:
         raise SweepError(f"{where}: {e}") from None
     args = ("--preset", preset, "--method", method, *flags, "--out", out, "--no-progress")
@@ -416,11 +411,9 @@ def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
 
     from . import checkpoint
 
-    agent, card, counters, _ = checkpoint.load(run_checkpoint)
-    card.exported_from = str(run_checkpoint.relative_to(ROOT) if run_checkpoint.is_relative_to(ROOT)
-                             else run_checkpoint)
+    source = str(run_checkpoint.relative_to(ROOT) if run_checkpoint.is_relative_to(ROOT) else run_checkpoint)
     with tempfile.TemporaryDirectory() as tmp:
-        path = checkpoint.save(Path(tmp) / "export.safetensors", agent, card, counters, optimizer=False, half=True)
+        path, card = checkpoint.export(run_checkpoint, Path(tmp) / "export.safetensors", exported_from=source)
         return card.to_dict(), path.read_bytes()
 
 

@@ -25,17 +25,12 @@ from . import checkpoint
 from .agent import Agent
 from .card import Evaluation, TrainingCard
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
-from .config import METHODS, PRESETS, Config, make_config, setting, to_dict
+from .config import METHODS, PRESETS, Config, eval_split, make_config, setting, to_dict
 from .precision import cpu_info
 from .replay import Replay
 from .rollout import env_from_config, run_episode
 
 CHECKPOINT = "checkpoint.safetensors"
-
-
-def eval_split(cfg: Config) -> str:
-    """Evaluation uses the held-out clips where the background has clip sets."""
-    return "test" if cfg.env.background == "video" else "train"
 
 
 def env_for(cfg: Config, seed: int, split: str = "train"):
@@ -121,7 +116,7 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         agent = Agent(cfg, env_probe.action_dim)
         env_probe.close()
         counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_time": 0.0, "next_eval": t.eval_every}
-        card = TrainingCard.for_config(cfg, eval_split=eval_split(cfg))
+        card = TrainingCard.for_config(cfg)
         provenance = replay.directory / "provenance.json"  # episodes given in advance (world-model-only runs)
         if provenance.exists():
             card.replay_provenance = json.loads(provenance.read_text())

@@ -109,12 +109,15 @@ class _Stopped(Exception):
 
 
 def _env_config(info: CheckpointInfo, agent: Any, steps: int) -> Any:
-    """The checkpoint's env config for an episode of ``steps`` agent steps (its video folder if it exists here)."""
+    """The checkpoint's env config for an episode of ``steps`` agent steps: its video folder if it exists here,
+    else the bundled natural corpus (whatever clip set the checkpoint trained on), so every checkpoint is shown
+    on the same train and test clips."""
     import dataclasses
 
     e = agent.cfg.env
-    video_dir = e.video_dir if e.video_dir and Path(e.video_dir).is_dir() else None
-    return dataclasses.replace(e, task=info.task, video_dir=video_dir, episode_steps=steps * e.action_repeat)
+    video_dir = e.video_dir if e.video_dir and Path(e.video_dir).exists() else None
+    return dataclasses.replace(e, task=info.task, video_dir=video_dir, clips="natural",
+                               episode_steps=steps * e.action_repeat)
 
 
 def _env_for(info: CheckpointInfo, agent: Any, background: str, split: str, seed: int, steps: int) -> Any:

@@ -16,7 +16,8 @@ DEBUG_METHODS = ("tpc", "spc", "dreamer")
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_precision_cache(tmp_path_factory):
-    """``auto`` is measured once per test session into a temporary cache, never into the user's ~/.cache."""
+    """``auto`` is measured, and the clip corpus built, once per test session into a temporary cache, never into
+    the user's ~/.cache."""
     mp = pytest.MonkeyPatch()
     mp.setenv("TPC_CACHE_DIR", str(tmp_path_factory.mktemp("tpc-cache")))
     yield

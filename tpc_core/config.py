@@ -34,7 +34,11 @@ class EnvConfig:
     image_size: int = _f(64, "Rendered frame height and width in pixels.")
     action_repeat: int = _f(2, "Physics steps per agent action (rewards are summed).")
     episode_steps: int = _f(1000, "Environment (physics) steps per episode.")
-    video_dir: str | None = _f(None, "Folder of user videos for the `video` background (default: bundled clips).")
+    video_dir: str | None = _f(None, "Folder of user videos for the `video` and `random` backgrounds "
+                               "(default: the bundled clips named by `clips`).")
+    clips: str = _f("legacy", "Bundled clips of the `video` and `random` backgrounds: natural (80 clips, "
+                    "source-disjoint splits; every preset) | legacy (the 15 clips that runs made before this "
+                    "field trained on).")
     mask_mode: str = _f("segmentation", "Background mask: segmentation (exact) | color_key (published code).")
 
 
@@ -167,7 +171,8 @@ _METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
 # ---------------------------------------------------------------------------------------------- presets
 def _paper() -> Config:
     """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores)."""
-    return Config(preset="paper", train=TrainConfig(precision="auto"))  # auto: fp32 on CUDA, as published
+    # precision auto: fp32 on CUDA, as published
+    return Config(preset="paper", env=EnvConfig(clips="natural"), train=TrainConfig(precision="auto"))
 
 
 def _cpu() -> Config:
@@ -185,6 +190,7 @@ def _cpu() -> Config:
     """
     return Config(
         preset="cpu",
+        env=EnvConfig(clips="natural"),
         objective=ObjectiveConfig(negatives="batch"),
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256, actor_entropy=0.01),
@@ -196,7 +202,7 @@ def _debug() -> Config:
     """Trains end to end in seconds: tiny nets, short episodes, a handful of updates."""
     return Config(
         preset="debug",
-        env=EnvConfig(task="cartpole_balance", episode_steps=40),
+        env=EnvConfig(task="cartpole_balance", episode_steps=40, clips="natural"),
         model=ModelConfig(code_dim=8, deter_dim=16, hidden=16, depth=4, units=16,
                           reward_layers=1, value_layers=1, actor_layers=1),
         behavior=BehaviorConfig(horizon=4, start_states=16, target_every=2),
@@ -239,6 +245,9 @@ TASKS: dict[str, tuple[str, str]] = {
     "cartpole_balance": ("cartpole", "balance"),
 }
 BACKGROUND_NAMES = ("none", "video", "random", "motion")
+#: Bundled clip sets (``env.clips``; :mod:`tpc_core.envs.corpus`) and the backgrounds that use them.
+CLIP_SETS = ("natural", "legacy")
+CLIP_BACKGROUNDS = ("video", "random")
 MASK_MODES = ("segmentation", "color_key")
 OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl")
 #: The terms each objective family returns (``objective.scales`` must name exactly these).
@@ -247,6 +256,7 @@ OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"
 #: Enumerated fields and their values.
 CHOICES: dict[str, tuple[str, ...]] = {
     "env.task": tuple(TASKS), "env.background": BACKGROUND_NAMES, "env.mask_mode": MASK_MODES,
+    "env.clips": CLIP_SETS,
     "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
     "behavior.collect": ("mode", "sample"), "train.precision": PRECISIONS,
@@ -377,8 +387,11 @@ def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", 
     """A stored config as JSON types, rebuilt (a field added since it was written counts as its default, the
     behaviour before the field) and without the ``train`` fields named in ``ignore``: two runs with equal
     settings differ only in those (add ``"seed"`` to compare seeds of one setting). Precision is a speed
-    choice of the machine (tpc_core.precision), not part of the algorithm."""
+    choice of the machine (tpc_core.precision), not part of the algorithm. ``env.clips`` counts only where the
+    background shows bundled clips."""
     out = json.loads(json.dumps(to_dict(from_dict(data))))
     for key in ignore:
         out["train"].pop(key)
+    if out["env"]["background"] not in CLIP_BACKGROUNDS or out["env"]["video_dir"] is not None:
+        out["env"].pop("clips")
     return out

@@ -45,9 +45,9 @@ class BackgroundSource:
     name = "base"
 
     def __init__(self, image_size: int = 64, split: str = "train",
-                 video_dir: str | os.PathLike | None = None) -> None:
+                 video_dir: str | os.PathLike | None = None, clips: str = "natural") -> None:
         check_split(split)
-        self.image_size, self.split, self.video_dir = image_size, split, video_dir
+        self.image_size, self.split, self.video_dir, self.clip_set = image_size, split, video_dir, clips
 
     def reset(self, rng: np.random.Generator) -> None:
         """Draw this episode's randomness from ``rng``."""
@@ -76,9 +76,9 @@ class VideoBackground(BackgroundSource):
     name = "video"
 
     def __init__(self, image_size: int = 64, split: str = "train",
-                 video_dir: str | os.PathLike | None = None) -> None:
-        super().__init__(image_size, split, video_dir)
-        self.clips: list[Clip] = load_clips(split, image_size, video_dir)
+                 video_dir: str | os.PathLike | None = None, clips: str = "natural") -> None:
+        super().__init__(image_size, split, video_dir, clips)
+        self.clips: list[Clip] = load_clips(split, image_size, video_dir, clips=clips)
         self.clip: Clip | None = None
         self.start = 0
 
@@ -106,9 +106,9 @@ class RandomBackground(BackgroundSource):
     name = "random"
 
     def __init__(self, image_size: int = 64, split: str = "train",
-                 video_dir: str | os.PathLike | None = None) -> None:
-        super().__init__(image_size, split, video_dir)
-        self.clips: list[Clip] = load_clips(split, image_size, video_dir)
+                 video_dir: str | os.PathLike | None = None, clips: str = "natural") -> None:
+        super().__init__(image_size, split, video_dir, clips)
+        self.clips: list[Clip] = load_clips(split, image_size, video_dir, clips=clips)
         self._episode_seed: int | None = None
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -133,8 +133,8 @@ class MotionBackground(BackgroundSource):
                         (30, 50, 90), (185, 195, 215), (90, 110, 60)], np.uint8)
 
     def __init__(self, image_size: int = 64, split: str = "train",
-                 video_dir: str | os.PathLike | None = None) -> None:
-        super().__init__(image_size, split, video_dir)
+                 video_dir: str | os.PathLike | None = None, clips: str = "natural") -> None:
+        super().__init__(image_size, split, video_dir, clips)
         self.velocity: tuple[int, int] = (0, 1)
         self.offset: tuple[int, int] = (0, 0)
         self._base: np.ndarray | None = None
@@ -168,8 +168,9 @@ BACKGROUNDS: dict[str, type[BackgroundSource]] = {
 
 
 def make_background(name: str, image_size: int = 64, split: str = "train",
-                    video_dir: str | os.PathLike | None = None) -> BackgroundSource:
-    """Build the named source; ValueError lists the valid names."""
+                    video_dir: str | os.PathLike | None = None, clips: str = "natural") -> BackgroundSource:
+    """Build the named source; ValueError lists the valid names. ``clips`` names the bundled clip set
+    (natural | legacy) used when ``video_dir`` is None."""
     if name not in BACKGROUNDS:
         raise ValueError(f"unknown background {name!r}; valid backgrounds: {', '.join(BACKGROUNDS)}")
-    return BACKGROUNDS[name](image_size, split, video_dir)
+    return BACKGROUNDS[name](image_size, split, video_dir, clips)

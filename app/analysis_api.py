@@ -33,6 +33,9 @@ class Imagination:
     latent_nmse: np.ndarray  # (H,) squared code error / code variance (1: no better than the mean code)
     real_reward: np.ndarray  # (H,)
     imagined_reward: np.ndarray  # (H,) reward head on the imagined states
+    decoded: np.ndarray | None = None  # (H, 64, 64, 3) Dreamer's own decoder on the imagined features
+    method: str = ""
+    label: str = ""
 
     @property
     def first(self) -> int:
@@ -137,17 +140,26 @@ def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray
 
 
 def imagine(agent: Any, probe: Any, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, start: int,
-            observe: int, horizon: int) -> Imagination:
-    """Open loop of one window of one episode (:func:`tpc_core.analysis.open_loop`, prior means)."""
+            observe: int, horizon: int, method: str = "", label: str = "") -> Imagination:
+    """Open loop of one window of one episode (:func:`tpc_core.analysis.open_loop`, prior means), decoded
+    through the probe and, for Dreamer, also through its own decoder."""
+    import torch
+
     from tpc_core.analysis.imagination import open_loop
     from tpc_core.analysis.rollouts import filter_frames
 
     lat = filter_frames(agent, obs, action)
     ol = open_loop(agent, lat, action[None], reward[None], observe, horizon, [start])
     steps = slice(start + observe, start + observe + horizon)
+    decoded = None
+    if agent.wm.decoder is not None:
+        with torch.no_grad():
+            image = agent.wm.decode(torch.as_tensor(ol.imagined_feat[0], dtype=torch.float32)).clamp(-0.5, 0.5)
+        decoded = ((image + 0.5) * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
     return Imagination(start, observe, obs[steps], probe.decode(ol.imagined_feat[0]),
                        np.linalg.norm(ol.imagined_code[0] - ol.encoded_code[0], axis=-1), ol.latent_nmse,
-                       ol.real_reward[0].astype(np.float64), ol.imagined_reward[0].astype(np.float64))
+                       ol.real_reward[0].astype(np.float64), ol.imagined_reward[0].astype(np.float64), decoded,
+                       method, label)
 
 
 def latent_study(methods: Sequence[str], labels: Sequence[str], agents: Sequence[Any], reference_obs: np.ndarray,

@@ -24,16 +24,24 @@ def _style(fig: go.Figure, height: int) -> go.Figure:
     return fig
 
 
-def imagination_figure(im: Imagination) -> go.Figure:
-    """Normalised latent error per imagined step, and imagined vs real rewards."""
-    steps = np.arange(im.first, im.first + len(im.real))
+def imagination_figure(runs: Imagination | Sequence[Imagination]) -> go.Figure:
+    """Normalised latent error per imagined step, and imagined vs real rewards, one line per checkpoint."""
+    runs = [runs] if isinstance(runs, Imagination) else list(runs)
+    first = runs[0]
+    steps = np.arange(first.first, first.first + len(first.real))
     fig = make_subplots(rows=1, cols=2, subplot_titles=("latent error (squared, / code variance)",
                                                         "reward: real vs imagined"))
-    fig.add_trace(go.Scatter(x=steps, y=im.latent_nmse, mode="lines+markers", name="latent error"), 1, 1)
+    for im in runs:
+        name = im.method or "latent"
+        fig.add_trace(go.Scatter(x=steps, y=im.latent_nmse, mode="lines+markers", name=f"{name} latent error"),
+                      1, 1)
     fig.add_trace(go.Scatter(x=[steps[0], steps[-1]], y=[1.0, 1.0], mode="lines",
                              line=dict(dash="dot", color="gray"), name="no better than the mean code"), 1, 1)
-    fig.add_trace(go.Scatter(x=steps, y=im.real_reward, mode="lines+markers", name="real reward"), 1, 2)
-    fig.add_trace(go.Scatter(x=steps, y=im.imagined_reward, mode="lines+markers", name="imagined reward"), 1, 2)
+    fig.add_trace(go.Scatter(x=steps, y=first.real_reward, mode="lines+markers", name="real reward",
+                             line=dict(color="black")), 1, 2)
+    for im in runs:
+        fig.add_trace(go.Scatter(x=steps, y=im.imagined_reward, mode="lines+markers",
+                                 name=f"{im.method or 'imagined'} reward"), 1, 2)
     fig.update_xaxes(title_text="agent step")
     return _style(fig, 360)
 

@@ -145,8 +145,9 @@ def refresh(ctx: AppContext) -> tuple:
     opts = [(i.label, i.path) for i in infos]
     single = gr.update(choices=opts, value=default_single(infos))
     multi = gr.update(choices=opts, value=default_trio(infos))
+    probes = gr.update(choices=opts, value=default_trio(infos, background=PROBE_BACKGROUND))
     scales = reward_scales(ctx)
-    return (single, single, multi, multi, gr.update(choices=scales, value=scales[0] if scales else None),
+    return (single, multi, multi, probes, gr.update(choices=scales, value=scales[0] if scales else None),
             *banner(ctx))
 
 
@@ -200,18 +201,30 @@ def _prune(folder: Path) -> None:
 
 # ---------------------------------------------------------------------------------------- 2. imagination
 @friendly(3)
-def imagine(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
+def imagine(ctx: AppContext, paths: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
             horizon: Any, progress: Any = None) -> tuple[Any, Any, str]:
-    """Rows real | imagined | error, a figure of latent and reward errors, and a status line."""
-    ctx.catalog.info(path)
-    n = _steps(ctx, path, steps)
-    im = ctx.session.imagination(path, background, split, seed, n, start, horizon, reporter(progress))
-    rows = [im.real, im.imagined, video.error_image(im.real, im.imagined)]
-    picture = video.with_row_labels(video.grid(rows, factor=2), ["real", "imagined", "error"])
-    status = (f"observed steps {im.start}-{im.first - 1}, then imagined {len(im.real)} steps with the recorded "
-              f"actions · latent error at the last step {im.latent_nmse[-1]:.2f} of the code variance · "
-              f"reward error {np.abs(im.imagined_reward - im.real_reward).mean():.3f}/step")
-    return picture, figures.imagination_figure(im), status
+    """Rows: real, then one block per checkpoint (imagined through its probe, Dreamer's also through its own
+    decoder, and the probe row's error); a figure of latent and reward errors; a status line."""
+    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    n = _steps(ctx, infos[0].path, steps)
+    runs = ctx.session.imagination([i.path for i in infos], background, split, seed, n, start, horizon,
+                                   reporter(progress))
+    rows, labels = [runs[0].real], ["real"]
+    for im in runs:
+        rows.append(im.imagined)
+        labels.append(f"{im.method}: probe")
+        if im.decoded is not None:
+            rows.append(im.decoded)
+            labels.append(f"{im.method}: own decoder")
+        rows.append(video.error_image(im.real, im.imagined))
+        labels.append(f"{im.method}: error")
+    picture = video.with_row_labels(video.grid(rows, factor=2), labels)
+    first = runs[0]
+    per = " · ".join(f"{im.method}: latent error at the last step {im.latent_nmse[-1]:.2f} of the code variance, "
+                     f"reward error {np.abs(im.imagined_reward - im.real_reward).mean():.3f}/step" for im in runs)
+    status = (f"observed steps {first.start}-{first.first - 1}, then imagined {len(first.real)} steps with the "
+              f"recorded actions of {infos[0].method}'s episode · {per}")
+    return picture, figures.imagination_figure(runs), status
 
 
 # ---------------------------------------------------------------------------------------- 3. latents

@@ -281,19 +281,27 @@ class Session:
         key = (info.path, Path(info.path).stat().st_mtime_ns, background, steps)
         return self._probes.get(key, compute)
 
-    def imagination(self, path: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
-                    horizon: Any, progress: Progress | None = None) -> api.Imagination:
-        """Open loop from ``start``: real vs imagined frames (through the probe), latent and reward errors."""
-        info, background, split, seed, steps = self.check_rollout_args(path, background, split, seed, steps)
+    def imagination(self, paths: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
+                    horizon: Any, progress: Progress | None = None) -> list[api.Imagination]:
+        """Open loop from ``start`` for up to 3 checkpoints of one task on the same episode (driven by the first
+        checkpoint's policy): real vs imagined frames through each probe (and Dreamer's own decoder), latent
+        and reward errors; one :class:`~app.analysis_api.Imagination` per checkpoint."""
+        infos = self.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+        driver, background, split, seed, steps = self.check_rollout_args(infos[0].path, background, split, seed,
+                                                                          steps)
+        _same_task(infos)
         horizon = check_int(horizon, 1, min(MAX_HORIZON, steps + 1 - OBSERVE), "horizon")
         start = check_int(start, 0, steps + 1 - OBSERVE - horizon,
                           f"start step (observing {OBSERVE} and imagining {horizon} of {steps + 1} frames)")
         _say(progress, "running the policy")
-        episode = self.episode(info.path, background, split, seed, steps)
-        probe = self.probe(info.path, background, steps, progress)
-        _say(progress, "imagining")
-        return api.imagine(self.catalog.agent(info.path), probe, episode.obs, episode.action, episode.reward,
-                           start, OBSERVE, horizon)
+        episode = self.episode(driver.path, background, split, seed, steps)
+        out = []
+        for info in infos:
+            probe = self.probe(info.path, background, steps, progress)
+            _say(progress, f"imagining with {info.method}")
+            out.append(api.imagine(self.catalog.agent(info.path), probe, episode.obs, episode.action,
+                                   episode.reward, start, OBSERVE, horizon, info.method, info.label))
+        return out
 
     def latents(self, paths: Sequence[Any], background: Any, split: Any, seed: Any, steps: Any,
                 progress: Progress | None = None) -> api.LatentStudy:

@@ -76,8 +76,9 @@ def build(ctx: AppContext) -> gr.Blocks:
                     r_video = gr.Video(label="whole episode (H.264)", format="mp4", height=300, autoplay=True,
                                        loop=True, interactive=False, elem_id="rollout-video")
             with gr.Tab("Imagined vs real", id="imagine", elem_id="tab-imagine"):
-                i_ckpt = gr.Dropdown(opts, value=first, label="checkpoint", elem_id="imagine-checkpoint",
-                                     allow_custom_value=True)
+                i_ckpt = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
+                                     label="checkpoints (up to 3, one task; the first one's policy acts)",
+                                     elem_id="imagine-checkpoint")
                 with gr.Row():
                     i_common = _common("imagine")
                 with gr.Row():
@@ -87,7 +88,8 @@ def build(ctx: AppContext) -> gr.Blocks:
                                           elem_id="imagine-horizon")
                 i_run = gr.Button("Imagine", variant="primary", elem_id="imagine-run")
                 i_status = gr.Markdown(elem_id="imagine-status")
-                i_grid = gr.Image(label="real | imagined (through the probe) | error", format="png",
+                i_grid = gr.Image(label="real, then per checkpoint: imagined through its probe (Dreamer: and "
+                                  "its own decoder) | error", format="png",
                                   interactive=False, elem_id="imagine-grid")
                 i_plot = gr.Plot(elem_id="imagine-plot")
             with gr.Tab("Latents", id="latents", elem_id="tab-latents"):

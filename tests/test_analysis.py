@@ -92,8 +92,9 @@ def test_probe_reconstructs_only_what_the_latent_encodes(encodes: str) -> None:
                                    np.broadcast_to(colour[:, None, None].astype(np.uint8), (n, 64, 64, 3)))
         feats = colour / 255.0
     feats = feats.astype(np.float32)
-    probe, info = fit_probe(feats[:300], frames[:300], ProbeSettings(epochs=10, batch=32, lr=3e-3, depth=8))
-    assert info["frames"] == 300 and len(info["train_mse"]) == 10
+    probe, info = fit_probe(feats[:300], frames[:300], ProbeSettings(epochs=10, batch=32, lr=3e-3, depth=8,
+                                                                     held_out=0))
+    assert info["frames"] == 300 and len(info["train_mse"]) == 10 and info["stopped"] == "epochs"
     err = probe_errors(probe, feats[300:], frames[300:], masks[300:])
     base = mean_frame_errors(frames[:300], frames[300:], masks[300:])
     assert err.frames == 100 and 0 < err.foreground_fraction < 0.2
@@ -103,6 +104,30 @@ def test_probe_reconstructs_only_what_the_latent_encodes(encodes: str) -> None:
     else:
         assert err.background < 0.2 * err.foreground and err.background < 0.2 * base.background
         assert err.foreground > 0.8 * base.foreground
+
+
+def test_probe_fit_stops_on_a_held_out_plateau() -> None:
+    """Latent = the true agent position over a noise background: the fit reaches a low foreground error on
+    held-out episodes, the stop rule ends it long before its epoch budget, and the best epoch is what is kept."""
+    rng = np.random.default_rng(1)
+    episodes, steps = 8, 60
+    pos = rng.uniform(size=(episodes * steps, 2))
+    frames, masks = blob_scene(pos, rng.integers(0, 256, (episodes * steps, 64, 64, 3), dtype=np.uint8))
+    feats = pos.astype(np.float32).reshape(episodes, steps, 2)
+    frames, masks = frames.reshape(episodes, steps, 64, 64, 3), masks.reshape(episodes, steps, 64, 64)
+    settings = ProbeSettings(epochs=200, batch=32, lr=3e-3, depth=8, patience=3, held_out=0.25)
+    probe, info = fit_probe(feats[:7], frames[:7], settings)
+    assert info["stopped"] == "plateau" and info["epochs"] < 200
+    assert info["held_frames"] == 2 * steps and info["frames"] == 5 * steps  # 2 of the 7 episodes held out
+    assert len(info["held_mse"]) == len(info["train_mse"]) == info["epochs"]
+    best = min(info["held_mse"])
+    assert info["held_mse"][info["best_epoch"] - 1] == best
+    # the kept weights are the best epoch's: their held-out error is the recorded best
+    held = probe_errors(probe, feats[5:7], frames[5:7], masks[5:7])
+    assert held.mse == pytest.approx(best, rel=0.05)
+    err = probe_errors(probe, feats[7:], frames[7:], masks[7:])  # an episode the fit never saw
+    base = mean_frame_errors(frames[:7], frames[7:], masks[7:])
+    assert err.foreground < 0.3 * base.foreground
 
 
 def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:

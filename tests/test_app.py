@@ -207,6 +207,50 @@ def test_imagination_rows_plot_and_range_checks(ctx):
         assert out[-1].startswith("⚠️") and message in out[-1], out[-1]
 
 
+def test_imagination_of_three_checkpoints_on_one_episode(ctx):
+    """One block of rows per method on the same episode; Dreamer's also through its own decoder."""
+    paths = [path_of(ctx, m) for m in METHODS]
+    runs = ctx.session.imagination(paths, "none", "train", 0, 20, 2, 6)
+    assert [r.method for r in runs] == list(METHODS)
+    for r in runs:
+        assert r.real.shape == r.imagined.shape == (6, 64, 64, 3) and r.latent_nmse.shape == (6,)
+        assert (r.decoded is not None) == (r.method == "dreamer")
+        assert np.array_equal(r.real, runs[0].real)  # the same episode for every method
+    dreamer = runs[list(METHODS).index("dreamer")]
+    assert dreamer.decoded.shape == (6, 64, 64, 3) and dreamer.decoded.dtype == np.uint8
+    picture, fig, status = quiet(h.imagine, ctx, paths, "none", "train", 0, 0, 2, 6)
+    rows = 1 + 2 * len(METHODS) + 1  # real, probe and error per method, Dreamer's own decoder
+    assert picture.shape[0] == rows * 2 * 64 + (rows - 1) * 2 * 2
+    assert len(fig.data) == 2 * len(METHODS) + 2 and all(f"{m}: latent error" in status for m in METHODS)
+
+
+def test_imagination_errors_are_messages(ctx, ckpt_dir, tmp_path):
+    import dataclasses
+
+    from tpc_core import checkpoint
+    from tpc_core.checkpoint import load_agent
+
+    paths = [path_of(ctx, m) for m in METHODS]
+    too_many = quiet(h.imagine, ctx, paths + paths[:1], "none", "train", 0, 0, 0, 3)[-1]
+    assert too_many.startswith("⚠️") and "between 1 and 3 checkpoints" in too_many
+    beyond = quiet(h.imagine, ctx, paths, "none", "train", 0, 10, 4, 8)[-1]  # 11 frames: 5 + 8 do not fit
+    assert beyond.startswith("⚠️") and "horizon must be between 1 and 6" in beyond
+    unknown = quiet(h.imagine, ctx, [paths[0], "unknown.safetensors"], "none", "train", 0, 0, 0, 3)[-1]
+    assert unknown.startswith("⚠️") and "unknown checkpoint" in unknown
+    # a checkpoint of another task beside one of cartpole_balance
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    (folder / "balance.safetensors").write_bytes(Path(paths[0]).read_bytes())
+    agent = load_agent(paths[0])
+    agent.cfg = dataclasses.replace(agent.cfg, env=dataclasses.replace(agent.cfg.env, task="cartpole_swingup"))
+    checkpoint.save(folder / "swingup.safetensors", agent, {"env_steps": 100}, optimizer=False)
+    mixed = make_ctx(folder, tmp_path / "runs")
+    both = [i.path for i in mixed.catalog.checkpoints()]
+    assert len(both) == 2
+    status = quiet(h.imagine, mixed, both, "none", "train", 0, 0, 0, 3)[-1]
+    assert status.startswith("⚠️") and "one task" in status
+
+
 def test_latents_three_methods_and_background_shift(ctx):
     paths = [path_of(ctx, m) for m in METHODS]
     fig, status = quiet(h.latents, ctx, "", paths, "video", "train", 0, 0, "time")
@@ -318,10 +362,10 @@ def test_api_through_gradio_client(server, ckpt_dir):
     finals = [job.result() for job in jobs]  # two visitors at once
     for image, status, vid in finals:
         assert Path(image).is_file() and Path(vid).suffix == ".mp4" and status.startswith("return")
-    status = client.predict(tpc, "none", "train", 0, 0, 3, 30, api_name="/imagine")[-1]
+    status = client.predict([tpc], "none", "train", 0, 0, 3, 30, api_name="/imagine")[-1]
     assert status.startswith("⚠️ horizon must be between 1 and 16")
     with pytest.raises(Exception, match="greater than maximum value 50"):  # gradio's own slider check
-        client.predict(tpc, "none", "train", 0, 0, 3, 99, api_name="/imagine")
+        client.predict([tpc], "none", "train", 0, 0, 3, 99, api_name="/imagine")
     plot, status = client.predict([tpc], "random", "train", 0, 0, "reward", api_name="/latents")
     assert plot["type"] == "plotly" and "| tpc |" in status
     assert "unknown checkpoint" in client.predict(["/etc/passwd"], "none", 0, 0, api_name="/probes")[-1]

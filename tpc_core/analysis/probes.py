@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -29,21 +28,31 @@ from ..nets import ConvDecoder, preprocess
 from ..precision import Precision, resolve
 
 PROBE_FORMAT = "tpc-probe"
-PROBE_VERSION = 1
+PROBE_VERSION = 1  # the file layout; the fit's settings and curves are in its metadata
 
 
 @dataclass(frozen=True)
 class ProbeSettings:
-    """How a probe is fitted. ``max_frames`` subsamples the training frames (uniformly, seeded)."""
+    """How a probe is fitted: Adam on pixel MSE until the held-out error stops improving.
 
-    epochs: int = 6
+    ``held_out`` of the fitting data is kept out of the gradient steps (whole episodes when the features come as
+    ``(episodes, steps, F)`` with at least 2 episodes, else the last frames); after every epoch the held-out MSE
+    is measured, and the fit stops once it has not improved by ``min_delta`` (relative) for ``patience`` epochs
+    or after ``epochs``; the weights of the best held-out epoch are kept. ``max_frames`` subsamples the training
+    frames (uniformly, seeded). ``depth`` 0 = the checkpoint's model depth, the size of Dreamer's own decoder.
+    """
+
+    epochs: int = 100
     batch: int = 64
     lr: float = 1e-3
-    max_frames: int = 8000
+    max_frames: int = 20_000
     depth: int = 0  # conv depth of the decoder; 0: the checkpoint's model depth
     feature: str = "feat"  # latent features decoded: feat ([s, h]) | code (s) | deter (h)
     precision: str = "auto"  # auto (the checkpoint's, resolved on this machine) | tpc_core.precision.PRECISIONS
     seed: int = 0
+    held_out: float = 0.125
+    patience: int = 4
+    min_delta: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -106,49 +115,84 @@ def _flat(features: np.ndarray, frames: np.ndarray, masks: np.ndarray | None = N
     return f, x, m
 
 
+def held_out_split(features: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices (fit, held) of ``features (..., F)``: the last whole episodes when there are >= 2 of
+    ``(N, T, F)``, else the last frames; ``share`` 0 holds out nothing."""
+    n = int(np.prod(features.shape[:-1]))
+    if share <= 0:
+        return np.arange(n), np.arange(0)
+    if features.ndim == 3 and features.shape[0] >= 2:
+        episodes, steps = features.shape[:2]
+        held_eps = min(episodes - 1, max(1, round(episodes * share)))
+        cut = (episodes - held_eps) * steps
+    else:
+        cut = n - max(1, round(n * share))
+    return np.arange(cut), np.arange(cut, n)
+
+
+def _mse(probe: Probe, feats: torch.Tensor, frames: torch.Tensor, channels_last: bool, chunk: int = 256) -> float:
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, len(feats), chunk):
+            target = preprocess(frames[i:i + chunk])
+            if channels_last:
+                target = target.contiguous(memory_format=torch.channels_last)
+            total += float((probe(feats[i:i + chunk]) - target).square().mean()) * len(target)
+    return total / max(1, len(feats))
+
+
 def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings = ProbeSettings(),
               default_depth: int = 16, default_precision: str = "fp32", progress: bool = False
               ) -> tuple[Probe, dict[str, Any]]:
     """Fit a probe to reconstruct ``frames (..., 64, 64, 3)`` from detached ``features (..., F)`` by MSE
-    (the Gaussian log-likelihood of Dreamer's decoder up to constants). Returns the probe and fit info.
+    (the Gaussian log-likelihood of Dreamer's decoder up to constants), stopping on a held-out plateau
+    (:class:`ProbeSettings`). Returns the probe and fit info: per-epoch ``train_mse`` and ``held_mse``, the
+    ``best_epoch`` kept and why the fit ``stopped``.
 
     ``default_depth``/``default_precision`` (the checkpoint's) apply where the settings say 0/auto; ``auto``
     is resolved on this machine as training resolves it (:func:`tpc_core.precision.resolve`).
     """
+    fit_idx, held_idx = held_out_split(features, settings.held_out)
     f, x, _ = _flat(features, frames)
     precision = resolve(default_precision if settings.precision == "auto" else settings.precision)
     channels_last = Precision(precision).channels_last
-    if len(f) < 2:
+    if len(fit_idx) < 2:
         raise ValueError("a probe needs at least 2 frames to fit")
-    if settings.epochs < 1 or settings.batch < 1 or settings.max_frames < 2:
+    if settings.epochs < 1 or settings.batch < 1 or settings.max_frames < 2 or settings.patience < 1:
         raise ValueError(f"probe settings out of range: {settings}")
+    if not 0 <= settings.held_out < 1:
+        raise ValueError(f"held_out must be in [0, 1), got {settings.held_out}")
     rng = np.random.default_rng(settings.seed)
-    if len(f) > settings.max_frames:
-        keep = np.sort(rng.choice(len(f), settings.max_frames, replace=False))
-        f, x = f[keep], x[keep]
+    if len(fit_idx) > settings.max_frames:
+        fit_idx = np.sort(rng.choice(fit_idx, settings.max_frames, replace=False))
+    if len(held_idx) > 2048:
+        held_idx = np.sort(rng.choice(held_idx, 2048, replace=False))
     gen = torch.Generator().manual_seed(settings.seed)
     with torch.random.fork_rng():
         torch.manual_seed(settings.seed)
         probe = Probe(f.shape[-1], settings.depth or default_depth, precision)
-    feats = torch.as_tensor(f, dtype=torch.float32)
+    feats = torch.as_tensor(f[fit_idx], dtype=torch.float32)
+    held_feats = torch.as_tensor(f[held_idx], dtype=torch.float32)
     probe.feat_mean.copy_(feats.mean(0))
-    probe.feat_std.copy_(feats.std(0).clamp_min(1e-6) if len(f) > 1 else torch.ones(f.shape[-1]))
+    probe.feat_std.copy_(feats.std(0).clamp_min(1e-6) if len(feats) > 1 else torch.ones(f.shape[-1]))
     opt = torch.optim.Adam(probe.parameters(), lr=settings.lr)
-    frames_t = torch.as_tensor(x)
-    steps = settings.epochs * math.ceil(len(f) / settings.batch)
+    frames_t, held_frames = torch.as_tensor(x[fit_idx]), torch.as_tensor(x[held_idx])
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, desc="fitting probe", unit="batch")
+        bar = tqdm(total=settings.epochs, desc="fitting probe (stops on a held-out plateau)", unit="epoch")
     losses: list[float] = []
+    held: list[float] = []
+    best, best_epoch, best_state, stopped = float("inf"), 0, None, "epochs"
+    reference, improved = float("inf"), 0
     tick = time.time()
-    probe.train()
     try:
-        for _ in range(settings.epochs):
-            order = torch.randperm(len(f), generator=gen)
+        for epoch in range(settings.epochs):
+            probe.train()
+            order = torch.randperm(len(feats), generator=gen)
             total = 0.0
-            for i in range(0, len(f), settings.batch):
+            for i in range(0, len(feats), settings.batch):
                 idx = order[i:i + settings.batch]
                 target = preprocess(frames_t[idx])
                 if channels_last:
@@ -158,16 +202,31 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
                 loss.backward()
                 opt.step()
                 total += float(loss.detach()) * len(idx)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(mse=f"{float(loss.detach()):.4f}")
-            losses.append(total / len(f))
+            losses.append(total / len(feats))
+            if not len(held_idx):
+                continue
+            probe.eval()
+            held.append(_mse(probe, held_feats, held_frames, channels_last))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(train=f"{losses[-1]:.4f}", held=f"{held[-1]:.4f}")
+            if held[-1] < best:  # the weights kept: the lowest held-out error
+                best, best_epoch = held[-1], epoch + 1
+                best_state = {k: v.detach().clone() for k, v in probe.state_dict().items()}
+            if held[-1] < reference * (1 - settings.min_delta):  # progress that resets the patience
+                reference, improved = held[-1], epoch + 1
+            elif epoch + 1 - improved >= settings.patience:
+                stopped = "plateau"
+                break
     finally:
         if bar is not None:
             bar.close()
+    if best_state is not None:
+        probe.load_state_dict(best_state)
     probe.eval()
-    info = {"frames": int(len(f)), "epochs": settings.epochs, "train_mse": losses, "precision": precision,
-            "seconds": round(time.time() - tick, 2)}
+    info = {"frames": int(len(feats)), "held_frames": int(len(held_idx)), "epochs": len(losses),
+            "best_epoch": best_epoch or len(losses), "stopped": stopped, "train_mse": losses, "held_mse": held,
+            "precision": precision, "seconds": round(time.time() - tick, 2)}
     return probe, info
 
 

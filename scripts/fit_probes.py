@@ -1,0 +1,61 @@
+"""Fit the probes that ship beside checkpoints, on the same frames for every method, and report their quality.
+
+    python scripts/fit_probes.py checkpoints/tpc_cartpole_none_s0.safetensors \\
+        checkpoints/spc_cartpole_none_s0.safetensors checkpoints/dreamer_cartpole_none_s0.safetensors \\
+        --background none --policy checkpoints/tpc_cartpole_none_s0.safetensors \\
+        --out assets/probes/quality_cartpole_none.json
+
+Episodes of ``--policy`` (a competent one, so the cart stays in view) are re-rendered under ``--background``;
+each checkpoint's probe is fitted to a held-out plateau, saved as ``<stem>.probe-<background>.safetensors``
+(what the app loads) and scored on the last ``--test-episodes``. Prints each probe's foreground error against
+the mean frame's (target: at most half) and, for Dreamer, its error against Dreamer's own decoder on the same
+frames (target: within 1.5x). See ``tpc_core/analysis/probe_quality.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from tpc_core.analysis.probe_quality import fit_shipped_probes
+from tpc_core.analysis.probes import ProbeSettings
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", nargs="+", type=Path)
+    p.add_argument("--background", default="none", choices=["none", "video", "random", "motion"])
+    p.add_argument("--policy", type=Path, required=True, help="Checkpoint whose policy collects the episodes.")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--test-episodes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=7_000)
+    p.add_argument("--max-epochs", type=int, default=ProbeSettings.epochs)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-save", action="store_true", help="Report only; do not write probe files.")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    report = fit_shipped_probes(args.checkpoints, args.background, args.policy, args.episodes, args.test_episodes,
+                                args.seed, ProbeSettings(epochs=args.max_epochs), save=not args.no_save)
+    print(f"\nbackground {args.background}, episodes of {report['policy']}; "
+          f"{report['test_frames_in_view']:.0%} of the test frames show the agent")
+    print(f"{'checkpoint':40s} {'fg MSE':>8s} {'mean frame':>10s} {'ratio':>6s} {'<= 0.5':>6s} "
+          f"{'own dec.':>8s} {'probe/own':>9s} {'epochs':>6s} {'s':>5s}")
+    for name, row in report["checkpoints"].items():
+        own = row["own_decoder"]
+        ratio = row["foreground_vs_baseline"]
+        print(f"{name:40s} {row['errors']['foreground']:8.4f} {row['baseline']['foreground']:10.4f} {ratio:6.2f} "
+              f"{'yes' if ratio <= 0.5 else 'no':>6s} {own['mse'] if own else float('nan'):8.4f} "
+              f"{row.get('probe_vs_own_decoder', float('nan')):9.2f} {row['fit']['epochs']:6d} "
+              f"{row['fit']['seconds']:5.0f}")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

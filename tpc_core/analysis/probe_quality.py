@@ -1,0 +1,84 @@
+"""Probes fitted once, on the same frames for every method, and measured against what a fair instrument needs.
+
+One set of episodes is collected by a competent policy (the cart stays in view), re-rendered under the
+background studied, and filtered through each checkpoint's world model; each checkpoint's probe is fitted to a
+held-out plateau (:class:`~tpc_core.analysis.probes.ProbeSettings`) on the first episodes, saved beside the
+checkpoint (``<stem>.probe-<background>.safetensors``, what the app loads) and scored on the last ones:
+
+- against the mean-frame baseline (a probe that ignores its input): the probe's foreground error should be at
+  most half of it where the latent holds the agent;
+- for Dreamer, against Dreamer's own decoder on the same frames: within 1.5x means the probe is not the
+  bottleneck, so a probe's failure on another method's latent is the latent's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..checkpoint import load_agent
+from .probes import ProbeSettings, fit_probe, mean_frame_errors, probe_errors, probe_path, region_errors, save_probe
+from .rollouts import collect_rollouts, filter_frames, rerender
+
+IN_VIEW_PIXELS = 20  # a frame shows the agent when at least this many pixels are foreground
+
+
+def own_decoder_errors(agent: Any, feats: np.ndarray, frames: np.ndarray, masks: np.ndarray) -> dict | None:
+    """Region errors of Dreamer's own decoder (its mean image) on these frames; None without a decoder."""
+    if agent.wm.decoder is None:
+        return None
+    flat = torch.as_tensor(feats.reshape(-1, feats.shape[-1]), dtype=torch.float32)
+    with torch.no_grad():
+        images = torch.cat([agent.wm.decode(flat[i:i + 256]).clamp(-0.5, 0.5) for i in range(0, len(flat), 256)])
+    recon = ((images + 0.5) * 255.0).permute(0, 2, 3, 1).numpy()
+    x = frames.reshape(-1, *frames.shape[-3:])
+    return dataclasses.asdict(region_errors(recon, x, masks.reshape(-1, *masks.shape[-2:])))
+
+
+def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, policy: str | os.PathLike,
+                       episodes: int = 10, test_episodes: int = 2, seed: int = 7_000,
+                       settings: ProbeSettings | None = None, save: bool = True, progress: bool = True
+                       ) -> dict[str, Any]:
+    """Fit, save and score one probe per checkpoint on the same frames (see the module docstring)."""
+    settings = settings or ProbeSettings()
+    if episodes <= test_episodes or test_episodes < 1:
+        raise ValueError(f"need more episodes ({episodes}) than test episodes ({test_episodes}) >= 1")
+    driver = load_agent(policy)
+    rollout = collect_rollouts(driver, driver.cfg.env, episodes, background="none", seed=seed, progress=progress)
+    if background == "none":
+        frames, masks = rollout.frames, rollout.masks
+    else:
+        frames, masks = rerender(driver.cfg.env, rollout.physics, background, "train", seed)
+    fit, test = slice(0, episodes - test_episodes), slice(episodes - test_episodes, episodes)
+    in_view = float((masks[test].reshape(-1, masks.shape[-2] * masks.shape[-1]).sum(-1) >= IN_VIEW_PIXELS).mean())
+    report: dict[str, Any] = {"background": background, "policy": Path(policy).name, "episodes": episodes,
+                              "test_episodes": test_episodes, "seed": seed, "test_frames_in_view": in_view,
+                              "settings": dataclasses.asdict(settings), "checkpoints": {}}
+    baseline = dataclasses.asdict(mean_frame_errors(frames[fit], frames[test], masks[test]))
+    for path in checkpoints:
+        agent = load_agent(path)
+        if agent.cfg.env.task != driver.cfg.env.task:
+            raise ValueError(f"{path} is a {agent.cfg.env.task} checkpoint; the policy's task is "
+                             f"{driver.cfg.env.task}")
+        feats = filter_frames(agent, frames, rollout.actions).features(settings.feature)
+        probe, info = fit_probe(feats[fit], frames[fit], settings, default_depth=agent.cfg.model.depth,
+                                default_precision=agent.precision.name, progress=progress)
+        errors = dataclasses.asdict(probe_errors(probe, feats[test], frames[test], masks[test]))
+        row = {"method": agent.cfg.method, "fit": info, "errors": errors, "baseline": baseline,
+               "foreground_vs_baseline": errors["foreground"] / baseline["foreground"],
+               "own_decoder": own_decoder_errors(agent, feats[test], frames[test], masks[test])}
+        if row["own_decoder"] is not None:
+            row["probe_vs_own_decoder"] = errors["mse"] / row["own_decoder"]["mse"]
+        if save:
+            meta = {"key": f"shipped:{background}:{Path(policy).name}:{seed}", "checkpoint": str(Path(path).name),
+                    "background": background, "settings": dataclasses.asdict(settings), "fit": info,
+                    "errors": errors, "baseline": baseline, "policy": Path(policy).name}
+            row["file"] = str(save_probe(probe_path(path, background), probe, meta))
+        report["checkpoints"][Path(path).name] = row
+    return report
+

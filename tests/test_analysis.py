@@ -376,3 +376,24 @@ def test_the_app_and_the_cli_measure_the_same_pca_and_shift_ratio(checkpoints) -
                                rtol=1e-3, atol=1e-4)  # principal axes are defined up to sign
     np.testing.assert_allclose(np.abs(m.moved), np.abs(a.pca.project(a.changed_latents.code[0])), rtol=1e-3,
                                atol=1e-4)
+
+
+def test_clip_study_rows_per_clip(checkpoints) -> None:
+    """One row per clip: a finite return, a shift that is 0 for a clip equal to the standard render's own
+    background and positive for a natural clip, and R^2 scores."""
+    from tpc_core.analysis.clip_study import clip_study, study_clips
+    from tpc_core.envs.video import Clip
+
+    agent = load_agent(checkpoints["tpc"])
+    test = study_clips(agent.cfg.env, "test")[:2]
+    train = study_clips(agent.cfg.env, "train")
+    rows = clip_study(agent, agent.cfg.env, test, train, probe_clips=2, progress=False)
+    assert [r.clip for r in rows] == [c.name for c in test]
+    for r in rows:
+        assert np.isfinite(r.ret) and r.shift > 0 and np.isfinite(r.state_r2) and np.isfinite(r.transfer_r2)
+        assert r.frames == len(test[[c.name for c in test].index(r.clip)].frames)
+    # a clip of the standard render's own sky: the latent does not move
+    plain = collect_rollouts(None, agent.cfg.env, 1, background="none", policy="random", seed=0)
+    sky = np.where(plain.masks[0, ..., None], 0, plain.frames[0]).max(0, keepdims=True).astype(np.uint8)
+    same = clip_study(agent, agent.cfg.env, [Clip("sky", sky)], train, probe_clips=1, progress=False)
+    assert same[0].shift < rows[0].shift

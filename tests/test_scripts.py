@@ -162,6 +162,10 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     assert abs(entry["mean"] - sum(entry["returns"]) / 2) < 0.01
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stdout.startswith("keep ")
+    both = subprocess.run([*cmd, "--splits", "train", "test"], capture_output=True, text=True, timeout=300)
+    assert both.returncode == 0 and "test split" in both.stdout, both.stderr  # a split not stored yet: evaluated
+    entry = json.loads(out.read_text())[str(path.resolve())]
+    assert set(entry["splits"]) == {"train", "test"} and entry["splits"]["train"]["mean"] == entry["mean"]
     bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr

@@ -356,8 +356,8 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
 
 
 def eval_split(cfg: Config) -> str:
-    """Evaluation uses the held-out clips where the background has clip sets."""
-    return "test" if cfg.env.background == "video" else "train"
+    """Evaluation uses the held-out clips where the background shows clips (video, random)."""
+    return "test" if cfg.env.background in CLIP_BACKGROUNDS else "train"
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

@@ -4,7 +4,9 @@
     python scripts/evaluate_checkpoints.py checkpoints/x.safetensors --episodes 20
 
 The mode policy's undiscounted return over ``--episodes`` seeded episodes, on the split the run's card was
-evaluated on during training (the held-out test clips for natural video). Results go to
+evaluated on during training (the held-out test clips for natural video and random backgrounds); ``--splits
+train test`` also evaluates on the other clip split (``entry["splits"]``), e.g. to compare a video policy's
+return on the clips it trained on with the held-out ones. Results go to
 ``assets/evaluation.json``, keyed by the checkpoint's path and stamped with its sha256: an entry whose file
 has changed, or that used other settings, is recomputed; the others are kept.
 """
@@ -57,16 +59,20 @@ def current(results: dict[str, dict], path: Path) -> dict | None:
     return entry if entry and entry.get("sha256") == checkpoint_hash(path) else None
 
 
-def evaluate(path: Path, episodes: int, seed: int, progress: bool = True) -> dict:
+def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits: tuple[str, ...] = ()) -> dict:
+    """The card's evaluation split, plus every split of ``splits`` (under ``"splits"``, each with mean, std and
+    returns; the card's split is there too)."""
     agent = load_agent(path)
     card = agent.card
     split = card.eval_split
     tick = time.perf_counter()
-    res = evaluate_returns(agent, agent.cfg.env, episodes, split=split, seed=seed,
-                           progress=progress)
+    per = {}
+    for name in dict.fromkeys((split, *splits)):
+        res = evaluate_returns(agent, agent.cfg.env, episodes, split=name, seed=seed, progress=progress)
+        per[name] = {"mean": res.mean, "std": res.std, "returns": res.returns.round(2).tolist()}
     return {"sha256": checkpoint_hash(path), "method": card.method, "background": card.background,
-            "split": split, "episodes": episodes, "seed": seed, "mean": res.mean, "std": res.std,
-            "returns": res.returns.round(2).tolist(), "seconds": round(time.perf_counter() - tick, 1)}
+            "split": split, "episodes": episodes, "seed": seed, **per[split], "splits": per,
+            "seconds": round(time.perf_counter() - tick, 1)}
 
 
 def main() -> None:
@@ -76,6 +82,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=10_000, help="Seed of the evaluation environments.")
     p.add_argument("--out", type=Path, default=RESULTS, help="The results JSON (updated in place).")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads.")
+    p.add_argument("--splits", nargs="+", default=[], choices=["train", "test"],
+                   help="Also evaluate on these clip splits (default: only the card's evaluation split).")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args()
     if args.episodes < 1:
@@ -88,15 +96,18 @@ def main() -> None:
     results = load_results(args.out)
     for path in paths:
         entry = current(results, path)
-        if entry and entry["episodes"] == args.episodes and entry["seed"] == args.seed:
+        if (entry and entry["episodes"] == args.episodes and entry["seed"] == args.seed
+                and set(args.splits) <= set(entry.get("splits", {entry["split"]: None}))):
             print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
             continue
-        entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress)
+        entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits))
         results[key_of(path)] = entry
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(dict(sorted(results.items())), indent=1) + "\n")  # after each: resumable
+        others = "".join(f"; {k} split {v['mean']:.1f} +- {v['std']:.1f}" for k, v in entry["splits"].items()
+                         if k != entry["split"])
         print(f"{key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} over {args.episodes} episodes "
-              f"({entry['split']} split, {entry['seconds']:.0f} s)")
+              f"({entry['split']} split{others}, {entry['seconds']:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -69,13 +69,14 @@ def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
 
 
 def _ship(folder: Path, name: str, method: str, background: str, final: float, reward: float = 1.0,
-          provenance: dict | None = None, negatives: str = "step") -> None:
+          provenance: dict | None = None, negatives: str = "step", clips: str | None = None) -> None:
     cfg = make_config("debug", method)
     agent = Agent(cfg, 1)
     objective = {"name": cfg.objective.name, "scales": {"reward": reward}, "negatives": negatives}
+    config = {"objective": objective, **({"env": {"clips": clips}} if clips else {})}
     card = {"method": method, "task": "cartpole_swingup", "background": background, "seed": 0,
             "eval": [{"env_steps": 100_000, "return_mean": final}],
-            "config": {"objective": objective}, "replay_provenance": provenance}
+            "config": config, "replay_provenance": provenance}
     checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
 
 
@@ -118,7 +119,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
                       "does not hold"),
                      ("spc 120.0 (n=1, 1 episode each); tpc 240.0 (n=1, 1 episode each); ratio 0.50", "holds")]
     rows = {claim[:3]: (text, verdict) for claim, text, verdict in every
-            if "lambda4" not in claim and cl.BATCH_ROW not in claim}
+            if not any(k in claim for k in ("lambda4", cl.BATCH_ROW, "corpus", "online"))}
     assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 (n=1, 1 episode each); "
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
@@ -169,6 +170,45 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr
+
+
+def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path):
+    """(b) on the source-disjoint corpus (against Dreamer at 1 and at 1000, and TPC's generalisation), (c) on the
+    online models' probes, (e) only TPC performs on the random background, (f) the separately learned reward."""
+    cl, ev = scripts("claims"), scripts("evaluate_checkpoints")
+    ckpts = tmp_path / "checkpoints"
+    corpus = {"negatives": "batch", "clips": "natural"}
+    _ship(ckpts / "video_natural", "tpc_v", "tpc", "video", 200.0, reward=1000.0, **corpus)
+    _ship(ckpts / "video_natural", "dreamer_v", "dreamer", "video", 100.0, **corpus)
+    _ship(ckpts / "video_natural", "dreamer_v_r1000", "dreamer", "video", 180.0, reward=1000.0, **corpus)
+    _ship(ckpts, "tpc_video_legacy", "tpc", "video", 50.0, reward=1000.0)  # legacy clips: not a corpus run
+    _ship(ckpts / "random_online", "tpc_r", "tpc", "random", 150.0, **corpus)
+    _ship(ckpts / "random_online", "spc_r", "spc", "random", 80.0, **corpus)
+    _ship(ckpts / "random_online", "dreamer_r", "dreamer", "random", 70.0, **corpus)
+    _ship(ckpts / "random_online", "sep_r", "tpc_separate_reward", "random", 60.0, **corpus)
+    tpc_v = ckpts / "video_natural" / "tpc_v.safetensors"
+    results = {ev.key_of(tpc_v): {"sha256": ev.checkpoint_hash(tpc_v), "mean": 200.0, "episodes": 10,
+                                  "split": "test", "splits": {"test": {"mean": 200.0, "returns": [200.0] * 10},
+                                                              "train": {"mean": 250.0, "returns": [250.0] * 10}}}}
+    quality = tmp_path / "quality.json"
+    quality.write_text(json.dumps({"test_frames_in_view": 0.9, "checkpoints": {
+        "tpc_r": {"method": "tpc", "errors": {"foreground": 0.01, "background": 0.05},
+                  "baseline": {"foreground": 0.06, "background": 0.05}},
+        "dreamer_r": {"method": "dreamer", "errors": {"foreground": 0.04, "background": 0.02},
+                      "baseline": {"foreground": 0.06, "background": 0.05}}}}))
+    rows = {c: (t, v) for c, t, v in cl.claims(ckpts, tmp_path / "none.json", results=results, quality=quality)}
+    corpus_rows = [(t, v) for c, (t, v) in rows.items() if c.startswith("(b) corpus")]
+    assert corpus_rows[0] == ("tpc 200.0 (n=1, 10 episodes each); dreamer 100.0 (n=1, 1 episode each); ratio 2.00",
+                              "holds")
+    assert corpus_rows[1][1] == "does not hold" and "ratio 1.11" in corpus_rows[1][0]  # 200 / 180
+    assert corpus_rows[2][1] == "holds" and "ratio 0.80" in corpus_rows[2][0]  # 200 / 250 >= 0.75
+    online_c = next(v for c, v in rows.items() if c.startswith("(c) random, trained online"))
+    assert online_c[1] == "holds" and "tpc fg 0.0100 / bg 0.0500 (n=1)" in online_c[0] and "90%" in online_c[0]
+    e = next(v for c, v in rows.items() if c.startswith("(e)"))
+    assert e[1] == "holds" and "spc 80.0" in e[0]  # 150 >= 87.6 > 80, 70
+    f = next(v for c, v in rows.items() if c.startswith("(f)"))
+    assert f == ("tpc_separate_reward 60.0 (n=1, 1 episode each); tpc 150.0 (n=1, 1 episode each)", "does not hold")
+    assert cl.online_probe_claim(tmp_path / "missing.json")[1] == "n/a"
 
 
 def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts, tmp_path):

@@ -1,4 +1,4 @@
-"""The paper's four claims, measured on the shipped checkpoints (README "Claims at CPU scale").
+"""The paper's claims, measured on the shipped checkpoints (README "Results").
 
     python scripts/claims.py                      # print the table
     python scripts/claims.py --readme docs/RESULTS.md   # also rewrite the <!-- claims:begin/end --> block
@@ -12,7 +12,18 @@
     random-background world models (its ``analysis.json``);
 (d) SPC alone fails where TPC learns: SPC's return below 80% of TPC's on a background where TPC's is at
     least 20% above random actions' (``--random-return``: the prefill episodes' ``train/return`` in any
-    cartpole run's ``metrics.jsonl``, ~73).
+    cartpole run's ``metrics.jsonl``, ~73);
+(e) random background, trained online (paper sec. 5.4): only TPC performs, i.e. TPC's return at least 20%
+    above random actions' and SPC's and Dreamer's below that;
+(f) separately learned reward (paper appendix): TPC with the reward head on detached codes
+    (``tpc_separate_reward``) still learns on the random background (at least 20% above random actions').
+
+Rows of (b) and (e) marked "corpus" use the runs trained on the source-disjoint natural-video corpus
+(``env.clips = natural``: ``checkpoints/video_natural/``, ``checkpoints/random_online/``); the others the runs on
+the 15 legacy clips. The corpus rows of (b) add Dreamer with its reward weight raised to 1000 as TPC's, and the
+generalisation target: TPC's test-split return at least 75% of its train-split return (``evaluate_checkpoints.py
+--splits train test``). Claim (c) on the online random-background models reads ``assets/probes/
+quality_cartpole_random.json`` (``scripts/fit_probes.py``).
 
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
 (``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
@@ -34,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..checkpoint import CheckpointError, read_card
+from ..config import CLIP_BACKGROUNDS
 from .blocks import rewrite_block
 from .evaluation import RESULTS, comparable, current, load_results, negatives_of
 
@@ -42,6 +54,8 @@ WITHIN = 0.2  # (a): |TPC / Dreamer - 1| <= WITHIN
 MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN and TPC learns
 PAPER_VIDEO_REWARD = 1000.0  # the paper's lambda4 for cartpole swingup on natural backgrounds (appendix)
 ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
+PROBE_QUALITY = ROOT / "assets" / "probes" / "quality_cartpole_random.json"
+GENERALISES = 0.75  # (b) corpus: TPC's test-split return >= GENERALISES x its train-split return
 ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
                                                        for m in ("tpc", "spc", "dreamer"))
                + " --background random --policy random --eval-episodes 0 --out assets/analysis/cartpole_random")
@@ -52,12 +66,13 @@ BATCH_ROW = "the same, TPC and SPC with InfoNCE negatives from the whole batch (
 
 
 def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup",
-                  reward_scale: float = 1.0, negatives: str = "step"
+                  reward_scale: float = 1.0, negatives: str = "step", clips: str = "legacy", split: str | None = None
                   ) -> dict[tuple[str, str], list[tuple[float, int]]]:
     """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder`` trained
-    with reward weight ``reward_scale`` and, for TPC and SPC, InfoNCE candidates ``negatives``: the
-    many-episode evaluation of ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very
-    file, else the card's final (one-episode) evaluation."""
+    with reward weight ``reward_scale``, on the clip set ``clips`` (where the background shows clips) and, for
+    TPC and SPC, InfoNCE candidates ``negatives``: the many-episode evaluation of
+    ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very file (on ``split`` when given:
+    runs without that split evaluated are left out), else the card's final (one-episode) evaluation."""
     out: dict[tuple[str, str], list[tuple[float, int]]] = {}
     for path in comparable(folder):
         try:
@@ -65,12 +80,21 @@ def final_returns(folder: Path, results: dict[str, dict] | None = None, task: st
         except CheckpointError:
             continue
         scales = card.config.get("objective", {}).get("scales", {})
+        env = card.config.get("env", {})
         if (card.task != task or card.world_model_only or not card.eval
-                or scales.get("reward", 1.0) != reward_scale or negatives_of(card) not in (None, negatives)):
+                or scales.get("reward", 1.0) != reward_scale or negatives_of(card) not in (None, negatives)
+                or (card.background in CLIP_BACKGROUNDS and not env.get("video_dir")
+                    and env.get("clips", "legacy") != clips)):
             continue
         entry = current(results or {}, path)
-        value = ((float(entry["mean"]), int(entry["episodes"])) if entry
-                 else (float(card.eval[-1].return_mean), len(card.eval[-1].returns or [0])))
+        if split is not None:
+            stored = (entry or {}).get("splits", {}).get(split)
+            if stored is None:
+                continue
+            value = (float(stored["mean"]), len(stored["returns"]))
+        else:
+            value = ((float(entry["mean"]), int(entry["episodes"])) if entry
+                     else (float(card.eval[-1].return_mean), len(card.eval[-1].returns or [0])))
         out.setdefault((card.method, card.background), []).append(value)
     return out
 
@@ -117,11 +141,35 @@ def probe_claim(analysis: Path) -> tuple[str, str]:
     return text, "holds" if holds else "does not hold"
 
 
-def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None
-           ) -> list[tuple[str, str, str]]:
+def online_probe_claim(quality: Path) -> tuple[str, str]:
+    """Claim (c) on the online random-background models: the probes of ``scripts/fit_probes.py``."""
+    if not quality.exists():
+        return "not measured yet (needs the online random-background runs)", "n/a"
+    doc = json.loads(quality.read_text())
+    errs: dict[str, list[dict]] = {}
+    for row in doc["checkpoints"].values():
+        errs.setdefault(row["method"], []).append(row["errors"])
+    text = "; ".join(f"{m} fg {np.mean([e['foreground'] for e in es]):.4f} / bg "
+                     f"{np.mean([e['background'] for e in es]):.4f} (n={len(es)})" for m, es in errs.items())
+    base = next(iter(doc["checkpoints"].values()))["baseline"] if doc["checkpoints"] else None
+    if base:
+        text += (f" (mean frame: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
+                 f"{doc['test_frames_in_view']:.0%} of the test frames show the cart)")
+    if "tpc" not in errs or "dreamer" not in errs:
+        return text, "n/a"
+
+    def fg_below_bg(method: str) -> bool:
+        return bool(np.mean([e["foreground"] for e in errs[method]]) < np.mean([e["background"] for e in errs[method]]))
+
+    return text, "holds" if fg_below_bg("tpc") and not fg_below_bg("dreamer") else "does not hold"
+
+
+def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None,
+           quality: Path = PROBE_QUALITY) -> list[tuple[str, str, str]]:
     """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
     runs = final_returns(folder, results)
     batch = final_returns(folder, results, negatives="batch")
+    learned = (1 + MARGIN) * random_return
     rows = []
     for label, source in (("(a) standard: TPC within 20% of Dreamer", runs), (f"(a) {BATCH_ROW}", batch)):
         text, r = _ratio_claim(source, "none", "tpc", "dreamer")
@@ -132,15 +180,47 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                         "weight 1)", paper_tpc)):
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
-    rows.append(("(c) random: TPC probe fg error < bg error, Dreamer's the opposite", *probe_claim(analysis)))
+    # (b) on the source-disjoint corpus, TPC at the paper's lambda4 against Dreamer at 1 and at 1000
+    corpus = dict(clips="natural", negatives="batch")
+    tpc_c = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD, **corpus).get(("tpc", "video"))
+    for label, dreamer in (("(b) corpus (source-disjoint test clips): TPC (lambda4 = 1000) above Dreamer by >= 20%",
+                            final_returns(folder, results, **corpus).get(("dreamer", "video"))),
+                           ("(b) corpus: the same against Dreamer with its reward weight raised to 1000",
+                            final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD,
+                                          **corpus).get(("dreamer", "video")))):
+        text, r = _ratio_claim({("tpc", "video"): tpc_c or [], ("dreamer", "video"): dreamer or []}, "video",
+                               "tpc", "dreamer")
+        rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    split_runs = {s: final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD, split=s,
+                                   **corpus).get(("tpc", "video")) for s in ("test", "train")}
+    text, r = _ratio_claim({("test", "video"): split_runs["test"] or [], ("train", "video"): split_runs["train"] or []},
+                           "video", "test", "train")
+    rows.append((f"(b) corpus: TPC's test-split return >= {GENERALISES:.0%} of its train-split return",
+                 f"TPC lambda4 = 1000, {text}",
+                 "n/a" if r is None else "holds" if r >= GENERALISES else "does not hold"))
+    rows.append(("(c) random (world models trained model-only): TPC probe fg error < bg error, Dreamer's the "
+                 "opposite", *probe_claim(analysis)))
+    rows.append(("(c) random, trained online: the same", *online_probe_claim(quality)))
     for label, bg, source in (("(d) standard: SPC below 80% of TPC", "none", runs), (f"(d) {BATCH_ROW}", "none", batch),
                               ("(d) natural video: SPC below 80% of TPC", "video", runs)):
         text, r = _ratio_claim(source, bg, "spc", "tpc")
         tpc = source.get(("tpc", bg))
-        learns = bool(tpc) and _mean(tpc) >= (1 + MARGIN) * random_return
+        learns = bool(tpc) and _mean(tpc) >= learned
         verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
                    else "holds" if r <= 1 - MARGIN else "does not hold")
         rows.append((label, text, verdict))
+    online = final_returns(folder, results, **corpus)
+    methods = ("tpc", "spc", "dreamer")
+    text = "; ".join(f"{m} {_stat(online.get((m, 'random')))}" for m in methods)
+    missing = [m for m in methods if not online.get((m, "random"))]
+    verdict = ("n/a" if missing else "holds" if _mean(online[("tpc", "random")]) >= learned
+               and all(_mean(online[(m, "random")]) < learned for m in ("spc", "dreamer")) else "does not hold")
+    rows.append((f"(e) random, trained online: only TPC above {learned:.0f} (random actions x {1 + MARGIN:g})",
+                 text, verdict))
+    separate = online.get(("tpc_separate_reward", "random"))
+    rows.append((f"(f) random: TPC with the reward learned on detached codes above {learned:.0f}",
+                 f"tpc_separate_reward {_stat(separate)}; tpc {_stat(online.get(('tpc', 'random')))}",
+                 "n/a" if not separate else "holds" if _mean(separate) >= learned else "does not hold"))
     return rows
 
 

@@ -29,10 +29,15 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "assets" / "evaluation.json"
 
 
+#: Sub-folders of checkpoints/ whose runs claims.py compares (besides the top level).
+COMPARED = ("seeds", "negbatch", "video_natural", "random_online")
+
+
 def comparable(folder: Path) -> list[Path]:
-    """The checkpoints claims.py compares: ``folder/*.safetensors`` and those of its ``seeds/`` and
-    ``negbatch/`` (TPC and SPC with ``--objective.negatives batch``) subfolders."""
-    found = [p for sub in (".", "seeds", "negbatch") for p in (folder / sub).glob("*.safetensors")]
+    """The checkpoints claims.py compares: ``folder/*.safetensors`` and those of its :data:`COMPARED`
+    subfolders (``negbatch/``: TPC and SPC with ``--objective.negatives batch``; ``video_natural/`` and
+    ``random_online/``: trained on the natural-video corpus)."""
+    found = [p for sub in (".", *COMPARED) for p in (folder / sub).glob("*.safetensors")]
     return sorted(p for p in found if ".probe-" not in p.name)
 
 

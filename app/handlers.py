@@ -109,12 +109,13 @@ def default_single(infos: list[CheckpointInfo]) -> str | None:
 
 
 def default_trio(infos: list[CheckpointInfo], background: str | None = None) -> list[str]:
-    """One checkpoint per method of TRIO (top level, then most trained first) on the task of the first match,
-    trained under the same background where one is (``background``, else the first match's): the Probes
-    tab asks for ``random``, where the shipped world models show what TPC, SPC and Dreamer keep of the agent
-    and of the background."""
+    """One checkpoint per method of TRIO (agents trained online before world-model-only ones, top level before
+    sub-folders, then most trained first) on the task of the first match, trained under the same background
+    where one is (``background``, else the first match's): the Probes tab asks for ``random``, where the
+    models show what TPC, SPC and Dreamer keep of the agent and of the background."""
     ranked = sorted(infos, key=lambda i: (background is not None and i.background != background,
-                                          _trio_rank(i.method), _in_subfolder(i), -i.env_steps))
+                                          _trio_rank(i.method), i.world_model_only, _in_subfolder(i),
+                                          -i.env_steps))
     if not ranked:
         return []
     task, background = ranked[0].task, background or ranked[0].background

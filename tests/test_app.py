@@ -92,6 +92,12 @@ def test_defaults_prefer_the_top_level_then_tpc(ctx):
     probe_trio = h.default_trio([*ranked, *random_wms], background=h.PROBE_BACKGROUND)
     assert sorted(probe_trio) == sorted(i.path for i in random_wms)
     assert h.default_trio([*ranked, *random_wms]) == h.default_trio(ranked)
+    # agents trained online under it come before world-model-only ones, even from a sub-folder
+    wm_only = [dataclasses.replace(w, world_model_only=True, env_steps=10**6) for w in random_wms]
+    online = [dataclasses.replace(w, name=f"random_online/{w.name}", path=f"random_online/{w.path}")
+              for w in random_wms]
+    assert sorted(h.default_trio([*wm_only, *online], background=h.PROBE_BACKGROUND)) == sorted(
+        o.path for o in online)
     # without a background, the trio keeps the first pick's where it can (no mixed-background comparison)
     mixed = [tpc, *(w for w in random_wms if w.method != "tpc"), *(i for i in others if i.method == "dreamer")]
     trio = h.default_trio(mixed)

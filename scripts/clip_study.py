@@ -58,26 +58,23 @@ def main() -> None:
         start = time.perf_counter()
         rows = clip_study(agent, env_cfg, clips, train, seed=args.seed)
         seconds = time.perf_counter() - start
-        ret, shift, r2, transfer = ([getattr(r, k) for r in rows] for k in ("ret", "shift", "state_r2",
-                                                                              "transfer_r2"))
+        ret, shift, r2 = ([getattr(r, k) for r in rows] for k in ("ret", "shift", "state_r2"))
         kinds: dict[str, list[float]] = {}
         for r in rows:
             kinds.setdefault(kind(r.clip), []).append(r.ret)
         summary = {"return_mean": float(np.mean(ret)), "return_std": float(np.std(ret)),
                    "spearman_return_shift": spearman(ret, shift), "spearman_return_r2": spearman(ret, r2),
-                   "spearman_return_transfer_r2": spearman(ret, transfer),
                    "return_by_kind": {k: round(float(np.mean(v)), 1) for k, v in sorted(kinds.items())},
                    "trained_on": env_cfg.video_dir or env_cfg.clips, "seconds": round(seconds, 1)}
         report["checkpoints"][path.name] = {"summary": summary, "rows": [r.__dict__ for r in rows]}
         print(f"\n{path.name} (trained on {summary['trained_on']}), {args.split} clips of {report['clips']}, "
               f"{seconds:.0f} s")
-        print(f"{'clip':40s} {'return':>7s} {'shift':>6s} {'state R2':>8s} {'transfer R2':>11s}")
+        print(f"{'clip':40s} {'return':>7s} {'shift':>6s} {'state R2':>8s}")
         for r in sorted(rows, key=lambda r: r.ret):
-            print(f"{r.clip:40s} {r.ret:7.1f} {r.shift:6.2f} {r.state_r2:8.2f} {r.transfer_r2:11.2f}")
+            print(f"{r.clip:40s} {r.ret:7.1f} {r.shift:6.2f} {r.state_r2:8.2f}")
         print(f"return {summary['return_mean']:.1f} +- {summary['return_std']:.1f}; rank correlation of the "
               f"return with the shift {summary['spearman_return_shift']:+.2f}, with the state R2 "
-              f"{summary['spearman_return_r2']:+.2f}, with the transfer R2 "
-              f"{summary['spearman_return_transfer_r2']:+.2f}")
+              f"{summary['spearman_return_r2']:+.2f}")
         print("mean return by clip kind:", summary["return_by_kind"])
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -390,7 +390,7 @@ def test_clip_study_rows_per_clip(checkpoints) -> None:
     rows = clip_study(agent, agent.cfg.env, test, train, probe_clips=2, progress=False)
     assert [r.clip for r in rows] == [c.name for c in test]
     for r in rows:
-        assert np.isfinite(r.ret) and r.shift > 0 and np.isfinite(r.state_r2) and np.isfinite(r.transfer_r2)
+        assert np.isfinite(r.ret) and r.shift > 0 and np.isfinite(r.state_r2)
         assert r.frames == len(test[[c.name for c in test].index(r.clip)].frames)
     # a clip of the standard render's own sky: the latent does not move
     plain = collect_rollouts(None, agent.cfg.env, 1, background="none", policy="random", seed=0)

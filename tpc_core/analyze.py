@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--latent", default=d.latent, choices=["code", "deter", "feat"],
                     help="Latent used by the PCA and the background sensitivity.")
     ap.add_argument("--pca-components", type=int, default=d.pca_components, help="PCA components kept.")
-    ap.add_argument("--probe-epochs", type=int, default=p.epochs, help="Probe: passes over its frames.")
+    ap.add_argument("--probe-epochs", type=int, default=p.epochs,
+                    help="Probe: at most this many passes over its frames (it stops on a held-out plateau).")
     ap.add_argument("--probe-batch", type=int, default=p.batch, help="Probe: frames per update.")
     ap.add_argument("--probe-lr", type=float, default=p.lr, help="Probe: Adam learning rate.")
     ap.add_argument("--probe-frames", type=int, default=p.max_frames,

@@ -7,15 +7,14 @@ the background of
 - ``shift``: :func:`~tpc_core.analysis.latents.background_sensitivity` of the latents of one reference
   trajectory (the policy under the standard background) re-rendered with the clip, against the same states
   without it: 0 = the latent ignores the clip, 1 = it moves as far as a jump to a random other state;
-- ``state_r2``: R^2 (mean over the task's state dimensions) of a linear state probe fitted on the latents of
-  one trajectory under this clip and scored on another trajectory under it: whether the latent still holds
-  where the agent is when this clip is behind it;
-- ``transfer_r2``: the same score for a probe fitted under the clips the checkpoint trained on: whether the
-  state is still where the policy's heads learned to read it.
+- ``state_r2``: R^2 (mean over the task's position dimensions, e.g. the cart's position and the pole's angle)
+  of a linear state probe fitted on the latents of one trajectory seen under the clips the checkpoint trained
+  on, and scored on another trajectory under this clip: whether the latent still holds where the agent is, in
+  the coordinates the policy's heads learned to read.
 
 So a collapse can be told apart: a latent that stays put (low shift, high R^2) with a policy that fails points
-at the policy; a latent thrown off the states it was trained on (high shift, low transfer R^2) with the state
-still in it (high R^2) points at an encoder that moved its coordinates; low R^2 means the state is gone.
+at the policy; a latent thrown off the states it was trained on (shift above 1, R^2 far below 0) points at
+the encoder.
 """
 
 from __future__ import annotations
@@ -43,7 +42,6 @@ class ClipRow:
     ret: float
     shift: float
     state_r2: float
-    transfer_r2: float
 
 
 def _fixed(env, clip: Clip):
@@ -69,16 +67,19 @@ def _render(env_cfg: EnvConfig, physics: np.ndarray, clip: Clip, seed: int) -> n
 
 
 def clip_study(agent: Agent, env_cfg: EnvConfig, clips: list[Clip], train_clips: list[Clip], seed: int = 0,
-               probe_clips: int = 4, progress: bool = True) -> list[ClipRow]:
-    """One :class:`ClipRow` per clip of ``clips``; the transfer probe is fitted under ``probe_clips`` of
-    ``train_clips`` (the checkpoint's training clips)."""
+               probe_clips: int = 8, progress: bool = True) -> list[ClipRow]:
+    """One :class:`ClipRow` per clip of ``clips``; the state probe is fitted under ``probe_clips`` of
+    ``train_clips`` (the checkpoint's training clips, evenly spaced)."""
     env_cfg = dataclasses.replace(env_cfg, background="video", video_dir=None)
     reference = collect_rollouts(agent, env_cfg, 2, background="none", seed=seed)
     physics = reference.physics  # (2, T+1, S): episode 0 fits the state probe, episode 1 is scored
-    targets = state_targets(env_cfg, physics).values
+    state = state_targets(env_cfg, physics)
+    positions = [i for i, name in enumerate(state.names) if name.startswith("position")] or list(
+        range(len(state.names)))
+    targets = state.values[..., positions]
     actions = reference.actions
-    fit_frames = np.stack([_render(env_cfg, physics[0], c, seed + k)
-                           for k, c in enumerate(train_clips[:probe_clips])])
+    picked = train_clips[:: max(1, len(train_clips) // probe_clips)][:probe_clips]
+    fit_frames = np.stack([_render(env_cfg, physics[0], c, seed + k) for k, c in enumerate(picked)])
     fit_latents = filter_frames(agent, fit_frames, np.repeat(actions[:1], len(fit_frames), 0)).feat()
     probe = fit_state_probe(fit_latents, np.repeat(targets[:1], len(fit_frames), 0))
     plain = reference.latents.episodes([1]).feat()[0]
@@ -89,19 +90,16 @@ def clip_study(agent: Agent, env_cfg: EnvConfig, clips: list[Clip], train_clips:
         bar = tqdm(clips, desc="clips", unit="clip")
     rows = []
     for clip in bar:
-        both = np.stack([_render(env_cfg, physics[e], clip, seed + e) for e in (0, 1)])
-        feats = filter_frames(agent, both, actions).feat()
-        feat = feats[1]
+        frames = _render(env_cfg, physics[1], clip, seed)
+        feat = filter_frames(agent, frames, actions[1]).feat()[0]
         shift = background_sensitivity(plain, feat).ratio
-        transfer = float(np.nanmean(r2_scores(probe.predict(feat), targets[1])))
-        own = fit_state_probe(feats[:1], targets[:1])
-        r2 = float(np.nanmean(r2_scores(own.predict(feat), targets[1])))
+        r2 = float(np.nanmean(r2_scores(probe.predict(feat), targets[1])))
         env = _fixed(env_from_config(env_cfg, "video", "test", seed), clip)
         try:
             _, ret = run_episode(env, agent, explore=False)
         finally:
             env.close()
-        rows.append(ClipRow(clip.name, len(clip.frames), float(ret), float(shift), r2, transfer))
+        rows.append(ClipRow(clip.name, len(clip.frames), float(ret), float(shift), r2))
     return rows
 
 

@@ -15,6 +15,7 @@ import argparse
 from pathlib import Path
 
 from ..checkpoint import CheckpointError, read_card
+from ..config import CLIP_BACKGROUNDS
 from .blocks import rewrite_block
 from .evaluation import RESULTS, current, load_results, negatives_of
 
@@ -33,10 +34,13 @@ def row(path: Path, name: str, results: dict[str, dict]) -> str:
     best_text = f"{best.return_mean:.1f} @ {best.env_steps // 1000}k" if best else "-"
     many = current(results, path) if evals else None
     many_text = f"{many['mean']:.1f} ± {many['std']:.1f} ({many['episodes']} ep.)" if many else "-"
+    env = card.config.get("env", {})
+    clips = ("" if card.background not in CLIP_BACKGROUNDS else " (own clips)" if env.get("video_dir")
+             else f" ({env.get('clips', 'legacy')})")
     return (f"| `{name}` | {card.method} | {card.task} | {card.background} | "
             f"{scales.get('reward', '-')} | {negatives_of(card) or '-'} | {card.seed} | {card.preset} | "
             f"{card.env_steps} | "
-            f"{card.wall_time_s / 60:.0f} min | {card.eval_split} | {last_text} | {best_text} | "
+            f"{card.wall_time_s / 60:.0f} min | {card.eval_split}{clips} | {last_text} | {best_text} | "
             f"{many_text} |")
 
 

@@ -22,6 +22,7 @@ import torch
 from tpc_core.analysis.clip_study import clip_study, study_clips
 from tpc_core.checkpoint import load_agent
 from tpc_core.envs.corpus import CLIPS
+from tpc_core.files import write_text
 
 
 def spearman(a: list[float], b: list[float]) -> float:
@@ -77,8 +78,7 @@ def main() -> None:
               f"{summary['spearman_return_r2']:+.2f}")
         print("mean return by clip kind:", summary["return_by_kind"])
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=1) + "\n")
+        write_text(args.out, json.dumps(report, indent=1) + "\n")
         print(f"wrote {args.out}")
 
 

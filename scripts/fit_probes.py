@@ -22,6 +22,7 @@ import torch
 
 from tpc_core.analysis.probe_quality import fit_shipped_probes
 from tpc_core.analysis.probes import ProbeSettings
+from tpc_core.files import write_text
 
 
 def main() -> None:
@@ -52,8 +53,7 @@ def main() -> None:
               f"{row.get('probe_vs_own_decoder', float('nan')):9.2f} {row['fit']['epochs']:6d} "
               f"{row['fit']['seconds']:5.0f}")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=1) + "\n")
+        write_text(args.out, json.dumps(report, indent=1) + "\n")
         print(f"wrote {args.out}")
 
 

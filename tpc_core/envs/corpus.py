@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from tpc_core.envs.video import BIKES_SCENES, cache_dir, package_file, to_rgb
-from tpc_core.files import atomic_path
+from tpc_core.files import atomic_path, write_text
 
 VERSION = 1
 FRAMES = 120  # frames of each photo and generator clip (played ping-pong, so it never jumps)
@@ -436,6 +436,5 @@ def manifest(size: int = 64) -> dict:
 def write_manifest(path: Path, size: int = 64) -> dict:
     """Write :func:`manifest` as indented JSON to ``path``."""
     data = manifest(size)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1) + "\n")
+    write_text(path, json.dumps(data, indent=1) + "\n")
     return data

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -188,3 +190,19 @@ def test_preprocess_values_and_channels_last_layout():
     assert preprocess(obs, torch.bfloat16).reshape(-1, 3, 64, 64).is_contiguous(memory_format=torch.channels_last)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # so the bf16-conv encoder's codes do not change
         assert torch.equal(enc(preprocess(obs, torch.bfloat16)), enc(image))
+
+
+@pytest.mark.parametrize("negatives", ["step", "batch"])
+def test_infonce_terms_are_logged_beside_their_log_k_bound(negatives, fake_batch):
+    """``bound/<term>`` = log K of each InfoNCE term (K = B at one step, (T - warmup) * B or T * B over the
+    batch), and every estimate stays at or below it."""
+    from tpc_core.agent import nce_bounds
+
+    cfg = make_config("debug", "tpc", objective={"negatives": negatives})
+    metrics = Agent(cfg, 1, device="cpu").train_step(fake_batch(cfg))
+    t, b, w = cfg.train.seq_len, cfg.train.batch, cfg.objective.warmup
+    expected = ({"tpc": b, "spc": b} if negatives == "step" else {"tpc": (t - w) * b, "spc": t * b})
+    for term, k in expected.items():
+        assert metrics[f"bound/{term}"] == pytest.approx(math.log(k))
+        assert metrics[f"term/{term}"] <= metrics[f"bound/{term}"] + 1e-6
+    assert nce_bounds(make_config("debug", "dreamer").objective, t, b) == {}

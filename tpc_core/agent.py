@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 import warnings
 from collections.abc import Iterator
 from typing import NamedTuple
@@ -13,7 +14,7 @@ import torch
 from torch import nn
 
 from . import behavior
-from .config import Config, validate
+from .config import Config, ObjectiveConfig, validate
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
 from .precision import Precision, resolve
@@ -52,6 +53,18 @@ class Imagination(NamedTuple):
     mean: torch.Tensor  # (H, N, A) the actor's pre-squash mean at steps 0..H-1
     std: torch.Tensor  # (H, N, A) and its std
     neg_log_prob: torch.Tensor | None  # (H, N) -log pi(a_t), only with the entropy bonus
+
+
+def nce_bounds(objective: ObjectiveConfig, steps: int, batch: int) -> dict[str, float]:
+    """``log K`` of each InfoNCE term of the TPC family (``bound/<term>``, next to ``term/<term>``): an InfoNCE
+    estimate never exceeds log K, the number of candidates per positive (paper eq. 4), so ``term/tpc`` against
+    ``bound/tpc`` shows how close the temporal bound is to saturating. Empty for the other objectives."""
+    if objective.name != "tpc":
+        return {}
+    w = objective.warmup
+    k = {"tpc": batch if objective.negatives == "step" else (steps - w) * batch,
+         "spc": batch if objective.negatives == "step" else steps * batch}
+    return {f"bound/{name}": math.log(v) for name, v in k.items()}
 
 
 class WorldModel(nn.Module):
@@ -203,6 +216,7 @@ class Agent(nn.Module):
         metrics: dict[str, float] = {}
         loss, terms, out = self.model_loss(batch)
         metrics.update({f"term/{k}": float(v.detach()) for k, v in terms.items()})
+        metrics.update(nce_bounds(self.cfg.objective, *out.states.code.shape[:2]))
         metrics["loss/model"] = float(loss.detach())
         metrics["grad_norm/model"], ok = self._optimize("model", loss, list(self.wm.parameters()))
         skipped = not ok

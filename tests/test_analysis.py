@@ -397,3 +397,30 @@ def test_clip_study_rows_per_clip(checkpoints) -> None:
     sky = np.where(plain.masks[0, ..., None], 0, plain.frames[0]).max(0, keepdims=True).astype(np.uint8)
     same = clip_study(agent, agent.cfg.env, [Clip("sky", sky)], train, probe_clips=1, progress=False)
     assert same[0].shift < rows[0].shift
+
+
+def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoints, tmp_path) -> None:
+    """Every checkpoint's probe is fitted on the same frames (one policy's episodes), saved where the app looks,
+    and scored against the mean frame; Dreamer's also against its own decoder on the same frames."""
+    from tpc_core.analysis.probe_quality import fit_shipped_probes
+
+    copies = []
+    for method in ("tpc", "dreamer"):
+        copies.append(tmp_path / f"{method}.safetensors")
+        copies[-1].write_bytes(checkpoints[method].read_bytes())
+    before = {k: v.clone() for k, v in load_agent(copies[1]).state_dict().items()}
+    report = fit_shipped_probes(copies, "motion", copies[0], episodes=4, test_episodes=1, seed=3,
+                                settings=ProbeSettings(epochs=3, batch=16, patience=2), progress=False)
+    assert report["background"] == "motion" and 0 <= report["test_frames_in_view"] <= 1
+    tpc, dreamer = report["checkpoints"]["tpc.safetensors"], report["checkpoints"]["dreamer.safetensors"]
+    assert tpc["own_decoder"] is None and "probe_vs_own_decoder" not in tpc
+    assert dreamer["own_decoder"]["frames"] == tpc["errors"]["frames"] == 21  # the same held-out frames
+    assert dreamer["probe_vs_own_decoder"] == pytest.approx(dreamer["errors"]["mse"] / dreamer["own_decoder"]["mse"])
+    assert tpc["baseline"] == dreamer["baseline"]
+    for path in copies:
+        probe, meta = load_probe(probe_path(path, "motion"))
+        assert meta["policy"] == "tpc.safetensors" and meta["fit"]["epochs"] <= 3
+    after = load_agent(copies[1]).state_dict()
+    assert all(torch.equal(before[k], v) for k, v in after.items())
+    with pytest.raises(ValueError, match="more episodes"):
+        fit_shipped_probes(copies, "none", copies[0], episodes=2, test_episodes=2)

@@ -10,6 +10,10 @@ each checkpoint's probe is fitted to a held-out plateau, saved as ``<stem>.probe
 (what the app loads) and scored on the last ``--test-episodes``. Prints each probe's foreground error against
 the mean frame's (target: at most half) and, for Dreamer, its error against Dreamer's own decoder on the same
 frames (target: within 1.5x). See ``tpc_core/analysis/probe_quality.py``.
+
+    python scripts/fit_probes.py --report assets/probes/quality_cartpole_none.json --readme docs/RESULTS.md
+
+rewrites the ``probes`` block of a page from a stored report, without fitting.
 """
 
 from __future__ import annotations
@@ -20,16 +24,17 @@ from pathlib import Path
 
 import torch
 
-from tpc_core.analysis.probe_quality import fit_shipped_probes
+from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown
 from tpc_core.analysis.probes import ProbeSettings
 from tpc_core.files import write_text
+from tpc_core.results.blocks import rewrite_block
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoints", nargs="+", type=Path)
+    p.add_argument("checkpoints", nargs="*", type=Path)
     p.add_argument("--background", default="none", choices=["none", "video", "random", "motion"])
-    p.add_argument("--policy", type=Path, required=True, help="Checkpoint whose policy collects the episodes.")
+    p.add_argument("--policy", type=Path, help="Checkpoint whose policy collects the episodes.")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--test-episodes", type=int, default=2)
     p.add_argument("--seed", type=int, default=7_000)
@@ -37,7 +42,18 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-save", action="store_true", help="Report only; do not write probe files.")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--report", type=Path, default=None, help="Use this stored report instead of fitting.")
+    p.add_argument("--readme", type=Path, default=None, help="Rewrite the <!-- probes --> block of this page.")
     args = p.parse_args()
+    if args.report:
+        report = json.loads(args.report.read_text())
+        print(markdown(report))
+        if args.readme:
+            rewrite_block(args.readme, "probes", markdown(report))
+            print(f"rewrote the probes block of {args.readme}")
+        return
+    if not args.checkpoints or args.policy is None:
+        p.error("give the checkpoints and --policy (or --report)")
     torch.set_num_threads(args.threads)
     report = fit_shipped_probes(args.checkpoints, args.background, args.policy, args.episodes, args.test_episodes,
                                 args.seed, ProbeSettings(epochs=args.max_epochs), save=not args.no_save)
@@ -55,6 +71,8 @@ def main() -> None:
     if args.out:
         write_text(args.out, json.dumps(report, indent=1) + "\n")
         print(f"wrote {args.out}")
+    if args.readme:
+        rewrite_block(args.readme, "probes", markdown(report))
 
 
 if __name__ == "__main__":

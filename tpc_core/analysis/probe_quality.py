@@ -82,3 +82,22 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
         report["checkpoints"][Path(path).name] = row
     return report
 
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """A report of :func:`fit_shipped_probes` as a table with the two targets' verdicts."""
+    lines = [f"Background `{report['background']}`, episodes of `{report['policy']}`; "
+             f"{report['test_frames_in_view']:.0%} of the scored frames show the agent. Errors are pixel MSE in "
+             "the model's input scale on the scored episodes.", "",
+             "| checkpoint | probe fg | mean frame fg | fg / mean frame (target <= 0.5) | probe / Dreamer's own "
+             "decoder (target <= 1.5) | epochs (stop) | fit time |", "|---|---|---|---|---|---|---|"]
+    for name, row in report["checkpoints"].items():
+        ratio = row["foreground_vs_baseline"]
+        own = row.get("probe_vs_own_decoder")
+        own_text = "-" if own is None else (f"{own:.2f} (own decoder {row['own_decoder']['mse']:.4f}, probe "
+                                            f"{row['errors']['mse']:.4f}) {'holds' if own <= 1.5 else 'misses'}")
+        lines.append(f"| `{name}` | {row['errors']['foreground']:.4f} | {row['baseline']['foreground']:.4f} | "
+                     f"{ratio:.2f} {'holds' if ratio <= 0.5 else 'misses'} | {own_text} | "
+                     f"{row['fit']['epochs']} ({row['fit']['stopped']}, best {row['fit']['best_epoch']}) | "
+                     f"{row['fit']['seconds'] / 60:.0f} min |")
+    return "\n".join(lines)

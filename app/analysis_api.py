@@ -127,12 +127,15 @@ def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray
     """A probe decoder from features ``[s, h]`` to frames, fitted on detached latents of these episodes."""
     import torch
 
-    from tpc_core.analysis.probes import ProbeSettings
+    from tpc_core.analysis.probes import ProbeSettings, probe_training_data
     from tpc_core.analysis.probes import fit_probe as fit
+    from tpc_core.analysis.rollouts import filter_frames
 
-    feats = np.concatenate([features(agent, o, a).feat() for o, a in zip(obs, action, strict=True)])
-    frames = np.concatenate(list(obs))
-    settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES)
+    settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES, held_out=0)
+    pairs = [probe_training_data(filter_frames(agent, o, a), o[None], settings)
+             for o, a in zip(obs, action, strict=True)]
+    feats = np.concatenate([f.reshape(-1, f.shape[-1]) for f, _ in pairs])
+    frames = np.concatenate([x.reshape(-1, *x.shape[-3:]) for _, x in pairs])
     with torch.random.fork_rng():
         probe, _ = fit(feats, frames, settings, default_depth=agent.cfg.model.depth,
                        default_precision=agent.precision.name)

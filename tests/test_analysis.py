@@ -424,3 +424,24 @@ def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoi
     assert all(torch.equal(before[k], v) for k, v in after.items())
     with pytest.raises(ValueError, match="more episodes"):
         fit_shipped_probes(copies, "none", copies[0], episodes=2, test_episodes=2)
+
+
+def test_probe_training_data_pairs_each_frame_with_posterior_and_prior_features() -> None:
+    from tpc_core.analysis.probes import probe_training_data
+
+    rng = np.random.default_rng(0)
+    n, t, c, d = 2, 5, 3, 4
+    lat = Latents(deter=rng.normal(size=(n, t, d)), code=rng.normal(size=(n, t, c)), feed=None,
+                  prior_mean=rng.normal(size=(n, t, c)), prior_std=np.ones((n, t, c)))
+    lat = Latents(**{**lat.arrays(), "feed": lat.code})
+    frames = rng.integers(0, 256, (n, t, 64, 64, 3), dtype=np.uint8)
+    feats, x = probe_training_data(lat, frames, ProbeSettings())
+    assert feats.shape == (n, 2 * t, c + d) and x.shape == (n, 2 * t, 64, 64, 3)
+    np.testing.assert_array_equal(feats[:, :t], lat.feat())
+    np.testing.assert_array_equal(feats[:, t:], np.concatenate([lat.prior_mean, lat.deter], -1))
+    np.testing.assert_array_equal(x[:, t:], frames)
+    code, _ = probe_training_data(lat, frames, ProbeSettings(feature="code"))
+    np.testing.assert_array_equal(code[:, t:], lat.prior_mean)
+    for settings in (ProbeSettings(with_prior=False), ProbeSettings(feature="deter")):
+        alone, y = probe_training_data(lat, frames, settings)
+        assert alone.shape[1] == t and y is frames

@@ -22,7 +22,16 @@ import numpy as np
 import torch
 
 from ..checkpoint import load_agent
-from .probes import ProbeSettings, fit_probe, mean_frame_errors, probe_errors, probe_path, region_errors, save_probe
+from .probes import (
+    ProbeSettings,
+    fit_probe,
+    mean_frame_errors,
+    probe_errors,
+    probe_path,
+    probe_training_data,
+    region_errors,
+    save_probe,
+)
 from .rollouts import collect_rollouts, filter_frames, rerender
 
 IN_VIEW_PIXELS = 20  # a frame shows the agent when at least this many pixels are foreground
@@ -65,11 +74,18 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
         if agent.cfg.env.task != driver.cfg.env.task:
             raise ValueError(f"{path} is a {agent.cfg.env.task} checkpoint; the policy's task is "
                              f"{driver.cfg.env.task}")
-        feats = filter_frames(agent, frames, rollout.actions).features(settings.feature)
-        probe, info = fit_probe(feats[fit], frames[fit], settings, default_depth=agent.cfg.model.depth,
+        latents = filter_frames(agent, frames, rollout.actions)
+        feats = latents.features(settings.feature)
+        fit_feats, fit_frames = probe_training_data(latents.episodes(fit), frames[fit], settings)
+        probe, info = fit_probe(fit_feats, fit_frames, settings, default_depth=agent.cfg.model.depth,
                                 default_precision=agent.precision.name, progress=progress)
         errors = dataclasses.asdict(probe_errors(probe, feats[test], frames[test], masks[test]))
-        row = {"method": agent.cfg.method, "fit": info, "errors": errors, "baseline": baseline,
+        prior_feats, _ = probe_training_data(latents.episodes(test), frames[test],
+                                             dataclasses.replace(settings, with_prior=True))
+        steps = frames.shape[1]
+        prior_errors = dataclasses.asdict(probe_errors(probe, prior_feats[:, steps:], frames[test], masks[test]))
+        row = {"method": agent.cfg.method, "fit": info, "errors": errors, "prior_errors": prior_errors,
+               "baseline": baseline,
                "foreground_vs_baseline": errors["foreground"] / baseline["foreground"],
                "own_decoder": own_decoder_errors(agent, feats[test], frames[test], masks[test])}
         if row["own_decoder"] is not None:

@@ -53,6 +53,7 @@ class ProbeSettings:
     held_out: float = 0.125
     patience: int = 4
     min_delta: float = 0.01
+    with_prior: bool = True  # also fit on the one-step prior's features of every frame (see probe_training_data)
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,23 @@ def _flat(features: np.ndarray, frames: np.ndarray, masks: np.ndarray | None = N
         raise ValueError(f"frames must be uint8, got {x.dtype}")
     m = None if masks is None else masks.reshape(-1, *masks.shape[-2:])
     return f, x, m
+
+
+def probe_training_data(latents: Any, frames: np.ndarray, settings: ProbeSettings) -> tuple[np.ndarray, np.ndarray]:
+    """What a probe fits on: ``features (N, T', F)`` and ``frames (N, T', H, W, 3)`` of filtered episodes.
+
+    The posterior's features (``settings.feature`` of ``latents``), and with ``settings.with_prior`` also the
+    one-step prior's for the same frames (``[prior mean of s_t given h_t, h_t]``), appended along time so that a
+    held-out episode holds both. Imagination decodes prior means: a probe fitted on posterior codes only decodes
+    them badly even where the two differ little (TPC's shipped cartpole: foreground error 0.036 on posterior
+    features, 0.163 on one-step prior features, against 0.127 for the mean frame).
+    """
+    feats = latents.features(settings.feature)
+    if not settings.with_prior or settings.feature == "deter":
+        return feats, frames
+    prior = latents.prior_mean if settings.feature == "code" else np.concatenate(
+        [latents.prior_mean, latents.deter], -1)
+    return np.concatenate([feats, prior], 1), np.concatenate([frames, frames], 1)
 
 
 def held_out_split(features: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:

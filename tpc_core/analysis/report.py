@@ -40,6 +40,7 @@ from .probes import (
     mean_frame_errors,
     probe_errors,
     probe_path,
+    probe_training_data,
     save_probe,
 )
 from .rollouts import POLICIES, Latents, Rollout, collect_rollouts, filter_frames, rerender
@@ -197,7 +198,8 @@ def fitted_probe(checkpoint: str | os.PathLike, agent: Agent, rollout: Rollout, 
             pass  # unreadable: refit and overwrite
     lat = rollout.latents
     feats = lat.features(settings.feature)
-    probe, info = fit_probe(feats[fit_episodes], rollout.frames[fit_episodes], settings,
+    fit_feats, fit_frames = probe_training_data(lat.episodes(fit_episodes), rollout.frames[fit_episodes], settings)
+    probe, info = fit_probe(fit_feats, fit_frames, settings,
                             default_depth=agent.cfg.model.depth, default_precision=agent.precision.name,
                             progress=progress)
     test = rollout.frames[test_episodes], rollout.masks[test_episodes]

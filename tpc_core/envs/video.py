@@ -35,6 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tpc_core.config import CLIP_SETS
 from tpc_core.files import atomic_path
 
 SPLITS = ("train", "test")
@@ -42,7 +43,6 @@ MAX_FRAMES = 1000
 VIDEO_EXTS = (".mp4", ".avi", ".webm", ".mkv", ".mov", ".mpg", ".mpeg", ".m4v", ".ogv", ".ogg", ".wmv",
               ".flv", ".3gp", ".ts", ".mts", ".m2ts", ".vob", ".y4m", ".gif")
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
-CLIP_SETS = ("natural", "legacy")
 TEST_EVERY = 5
 PHOTO_FRAMES = 200
 _CACHE_VERSION = 1

@@ -34,8 +34,8 @@ class EnvConfig:
     image_size: int = _f(64, "Rendered frame height and width in pixels.")
     action_repeat: int = _f(2, "Physics steps per agent action (rewards are summed).")
     episode_steps: int = _f(1000, "Environment (physics) steps per episode.")
-    video_dir: str | None = _f(None, "Folder of user videos for the `video` and `random` backgrounds "
-                               "(default: the bundled clips named by `clips`).")
+    video_dir: str | None = _f(None, "Folder (or one file) of user videos for the `video` and `random` "
+                               "backgrounds (default: the bundled clips named by `clips`).")
     clips: str = _f("legacy", "Bundled clips of the `video` and `random` backgrounds: natural (80 clips, "
                     "source-disjoint splits; every preset) | legacy (the 15 clips that runs made before this "
                     "field trained on).")

@@ -8,11 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .agent import Agent
-from .config import EnvConfig
+from .config import CLIP_BACKGROUNDS, EnvConfig
 from .rollout import env_from_config, run_episodes
 
-#: Backgrounds drawn from clip sets: only these differ between the train and test splits.
-CLIP_BACKGROUNDS = ("video", "random")
 SPLITS = ("train", "test")
 
 

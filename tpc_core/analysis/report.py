@@ -27,7 +27,8 @@ import numpy as np
 from ..agent import Agent
 from ..card import TrainingCard
 from ..checkpoint import CheckpointError, load_agent
-from ..evaluation import CLIP_BACKGROUNDS, EvalResult, evaluate_returns
+from ..config import CLIP_BACKGROUNDS
+from ..evaluation import EvalResult, evaluate_returns
 from . import cache
 from .imagination import OpenLoop, open_loop, window_starts
 from .latents import PCA, BackgroundSensitivity, background_sensitivity, latent_shift

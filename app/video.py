@@ -30,14 +30,18 @@ def error_image(real: np.ndarray, predicted: np.ndarray) -> np.ndarray:
     return (heat * 255).astype(np.uint8)
 
 
-def with_row_labels(image: np.ndarray, labels: Sequence[str], width: int = 120) -> np.ndarray:
-    """Prepend a white margin with one text label centred on each of ``len(labels)`` equal-height rows."""
+def with_row_labels(image: np.ndarray, labels: Sequence[str], width: int | None = None) -> np.ndarray:
+    """Prepend a white margin with one text label centred on each of ``len(labels)`` equal-height rows (the
+    margin fits the longest label, at least 120 pixels)."""
     import cv2
 
     h = image.shape[0]
+    if width is None:
+        longest = max((cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0] for t in labels), default=0)
+        width = max(120, longest + 12)
     margin = np.full((h, width, 3), 255, np.uint8)
     row = h / max(len(labels), 1)
     for i, text in enumerate(labels):
         y = int(row * i + row / 2) + 5
-        cv2.putText(margin, text[:14], (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (30, 30, 30), 1, cv2.LINE_AA)
+        cv2.putText(margin, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (30, 30, 30), 1, cv2.LINE_AA)
     return np.concatenate([margin, image], axis=1)

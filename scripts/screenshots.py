@@ -60,8 +60,8 @@ def shoot(url: str, out: Path) -> list[Path]:
         page.wait_for_selector("#rollout-video video", timeout=180_000)
         save("1_live_rollout")
 
-        page.get_by_role("tab", name="Imagined vs real").click()
-        page.click("#imagine-background label:has-text('video')")
+        page.get_by_role("tab", name="Imagined vs real").click()  # background none: the shipped probes
+        page.click("#imagine-background label:has-text('none')")
         page.click("#imagine-run")
         page.wait_for_selector("#imagine-plot .js-plotly-plot", timeout=300_000)
         page.wait_for_selector("#imagine-grid img", timeout=60_000)

@@ -13,7 +13,7 @@ frames (target: within 1.5x). See ``tpc_core/analysis/probe_quality.py``.
 
     python scripts/fit_probes.py --report assets/probes/quality_cartpole_none.json --readme docs/RESULTS.md
 
-rewrites the ``probes`` block of a page from a stored report, without fitting.
+rewrites the ``probes`` block (``--block NAME``: another) of a page from a stored report, without fitting.
 """
 
 from __future__ import annotations
@@ -43,14 +43,15 @@ def main() -> None:
     p.add_argument("--no-save", action="store_true", help="Report only; do not write probe files.")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--report", type=Path, default=None, help="Use this stored report instead of fitting.")
-    p.add_argument("--readme", type=Path, default=None, help="Rewrite the <!-- probes --> block of this page.")
+    p.add_argument("--readme", type=Path, default=None, help="Rewrite the <!-- BLOCK --> block of this page.")
+    p.add_argument("--block", default="probes", help="Name of the block --readme rewrites.")
     args = p.parse_args()
     if args.report:
         report = json.loads(args.report.read_text())
         print(markdown(report))
         if args.readme:
-            rewrite_block(args.readme, "probes", markdown(report))
-            print(f"rewrote the probes block of {args.readme}")
+            rewrite_block(args.readme, args.block, markdown(report))
+            print(f"rewrote the {args.block} block of {args.readme}")
         return
     if not args.checkpoints or args.policy is None:
         p.error("give the checkpoints and --policy (or --report)")
@@ -72,7 +73,7 @@ def main() -> None:
         write_text(args.out, json.dumps(report, indent=1) + "\n")
         print(f"wrote {args.out}")
     if args.readme:
-        rewrite_block(args.readme, "probes", markdown(report))
+        rewrite_block(args.readme, args.block, markdown(report))
 
 
 if __name__ == "__main__":

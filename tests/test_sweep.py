@@ -24,11 +24,58 @@ RAY = str(Path(sys.executable).with_name("ray"))
 NETNS = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-r", "-n"]
 
 
+RAY_PROCESS = (b"raylet", b"gcs_server", b"ray::", b"ray/_private", b"ray/dashboard", b"ray/autoscaler",
+               b"default_worker.py", b"log_monitor.py")
+
+
+def _ray_pids() -> set[int]:
+    """PIDs of the Ray processes on this machine (raylet, GCS, workers, monitors), from /proc."""
+    pids = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if any(k in cmdline for k in RAY_PROCESS):
+                pids.add(int(entry.name))
+    return pids
+
+
+class _Before:
+    """The Ray PIDs that were running when the current test started."""
+
+    pids: set[int] = set()
+
+    @classmethod
+    def get(cls) -> set[int]:
+        return cls.pids
+
+
+_RAY_BEFORE = _Before
+
+
+def _stop_started(before: set[int], timeout: float = 10) -> None:
+    """SIGTERM, then SIGKILL, the Ray processes that are not in ``before``."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        started = _ray_pids() - before
+        for pid in started:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.time() + timeout
+        while _ray_pids() - before and time.time() < deadline:
+            time.sleep(0.2)
+
+
 @pytest.fixture(autouse=True)
 def _stop_ray():
-    """Ray's own processes are stopped at the end of every test, whatever happened."""
+    """The Ray processes a test started are stopped at its end, whatever happened; Ray processes that were
+    running before it (a user's sweep on this machine) are left alone (``ray stop`` would stop those too)."""
+    _Before.pids = _ray_pids()
     yield
-    subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+    _stop_started(_Before.pids)
 
 
 def _sweep_file(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
@@ -122,17 +169,20 @@ def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port):
     """Also: a world-model-only run waits for the policy run whose episodes it trains on."""
     path = _sweep_file(tmp_path, GRID.replace('seed = [0, 1]', 'seed = [0]') + WM_RUN)
     port = free_port()
-    second = Path(tempfile.mkdtemp(prefix="rn2-", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+    head = Path(tempfile.mkdtemp(prefix="rn1-", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+    second = Path(tempfile.mkdtemp(prefix="rn2-", dir="/tmp"))  # each node its own, none a user's /tmp/ray
     # every process of this test cluster in one auth mode (Ray >= 2.59 turns token auth on for a head that finds
     # a token file, which an earlier local Ray may have written); nothing but the loopback reaches it here
     script = ("export RAY_AUTH_MODE=disabled; "
-              f"{RAY} start --head --port={port} --num-cpus=1 --include-dashboard=false --disable-usage-stats && "
+              f"{RAY} start --head --port={port} --num-cpus=1 --include-dashboard=false --disable-usage-stats "
+              f"--temp-dir={head} && "
               f"{RAY} start --address=127.0.0.1:{port} --num-cpus=1 --temp-dir={second} --disable-usage-stats && "
-              f"{sys.executable} -m tpc_core.sweep {path} --address 127.0.0.1:{port}; rc=$?; "
-              f"{RAY} stop --force >/dev/null 2>&1; exit $rc")
+              f"{sys.executable} -m tpc_core.sweep {path} --address 127.0.0.1:{port}")  # the fixture stops the nodes
     try:
         res = _in_netns(script)
     finally:
+        _stop_started(_RAY_BEFORE.get(), timeout=20)
+        shutil.rmtree(head, ignore_errors=True)
         shutil.rmtree(second, ignore_errors=True)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     nodes = {line.split("(node ")[1].split()[0] for line in res.stderr.splitlines() if line.startswith("done ")}

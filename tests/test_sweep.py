@@ -42,19 +42,6 @@ def _ray_pids() -> set[int]:
     return pids
 
 
-class _Before:
-    """The Ray PIDs that were running when the current test started."""
-
-    pids: set[int] = set()
-
-    @classmethod
-    def get(cls) -> set[int]:
-        return cls.pids
-
-
-_RAY_BEFORE = _Before
-
-
 def _stop_started(before: set[int], timeout: float = 10) -> None:
     """SIGTERM, then SIGKILL, the Ray processes that are not in ``before``."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -72,10 +59,11 @@ def _stop_started(before: set[int], timeout: float = 10) -> None:
 @pytest.fixture(autouse=True)
 def _stop_ray():
     """The Ray processes a test started are stopped at its end, whatever happened; Ray processes that were
-    running before it (a user's sweep on this machine) are left alone (``ray stop`` would stop those too)."""
-    _Before.pids = _ray_pids()
-    yield
-    _stop_started(_Before.pids)
+    running before it (a user's sweep on this machine) are left alone (``ray stop`` would stop those too).
+    Yields the PIDs of those earlier processes."""
+    before = _ray_pids()
+    yield before
+    _stop_started(before)
 
 
 def _sweep_file(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
@@ -165,7 +153,7 @@ replay = { policy = "tpc_s0", episodes = 2, random_episodes = 1, updates = 3 }
 """
 
 
-def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port):
+def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port, _stop_ray):
     """Also: a world-model-only run waits for the policy run whose episodes it trains on."""
     path = _sweep_file(tmp_path, GRID.replace('seed = [0, 1]', 'seed = [0]') + WM_RUN)
     port = free_port()
@@ -181,7 +169,7 @@ def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port):
     try:
         res = _in_netns(script)
     finally:
-        _stop_started(_RAY_BEFORE.get(), timeout=20)
+        _stop_started(_stop_ray, timeout=20)
         shutil.rmtree(head, ignore_errors=True)
         shutil.rmtree(second, ignore_errors=True)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]

@@ -177,6 +177,16 @@ class Catalog:
             raise AppError(f"choose between {lo} and {hi} checkpoints")
         return [self.info(p) for p in paths]
 
+    def card(self, path: Any) -> TrainingCard:
+        """The training card of a listed checkpoint (read from the file's header, no weights loaded)."""
+        from tpc_core.checkpoint import CheckpointError, read_card
+
+        info = self.info(path)
+        try:
+            return read_card(info.path)
+        except (CheckpointError, KeyError, ValueError, TypeError) as e:
+            raise AppError(f"{info.name}: the training card is unreadable ({e})") from e
+
     # ---------------------------------------------------------------------------------- loading
     def agent(self, path: str) -> Any:
         """The loaded :class:`tpc_core.agent.Agent` of a listed checkpoint (LRU cache, eval mode)."""

@@ -20,7 +20,7 @@ from typing import Any
 import gradio as gr
 import numpy as np
 
-from app import figures, video
+from app import curves, figures, tour, video
 from app.catalog import AppError, Catalog, CheckpointInfo, check_choice, check_int
 from app.jobs import TrainJobs
 from app.session import MAX_STEPS, Session
@@ -40,6 +40,11 @@ class AppContext:
     jobs: TrainJobs
     viewer: LatentViewer | None = None
     video_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="tpc-app-videos-")))
+    tour_data: tour.TourData | None = None  # the claims behind the tour (default: of ``catalog``'s folder)
+
+    def __post_init__(self) -> None:
+        if self.tour_data is None:
+            self.tour_data = tour.TourData(self.catalog)
 
 
 def warn(message: str) -> str:
@@ -140,8 +145,13 @@ def banner(ctx: AppContext) -> tuple[str, Any]:
     return text + ".", gr.update(visible=False)
 
 
+#: What :func:`refresh` returns, in order (the page wires its components in this order).
+REFRESHED = ("rollout-checkpoint", "imagine-checkpoint", "latents-checkpoints", "probes-checkpoints", "reward-scale",
+             "banner", "train-debug", "curves-checkpoints")
+
+
 def refresh(ctx: AppContext) -> tuple:
-    """New choices for every checkpoint list, the reward weights, and the banner."""
+    """New choices for every checkpoint list, the reward weights, and the banner (in :data:`REFRESHED`'s order)."""
     infos = ctx.catalog.checkpoints()
     opts = [(i.label, i.path) for i in infos]
     single = gr.update(choices=opts, value=default_single(infos))
@@ -149,7 +159,7 @@ def refresh(ctx: AppContext) -> tuple:
     probes = gr.update(choices=opts, value=default_trio(infos, background=PROBE_BACKGROUND))
     scales = reward_scales(ctx)
     return (single, multi, multi, probes, gr.update(choices=scales, value=scales[0] if scales else None),
-            *banner(ctx))
+            *banner(ctx), gr.update(choices=opts, value=default_curves(infos)))
 
 
 # ---------------------------------------------------------------------------------------- 1. rollout
@@ -318,7 +328,7 @@ def start_training(ctx: AppContext, state: Any, preset: Any, method: Any, backgr
 def poll_training(ctx: AppContext, state: Any) -> tuple:
     """Progress of this session's run; when it ends, stop the timer and refresh the checkpoint lists."""
     job_id = state.get("job") if isinstance(state, dict) else None
-    skip = (gr.skip(),) * 7
+    skip = (gr.skip(),) * len(REFRESHED)
     if not job_id:
         return ("", gr.Timer(active=False), *skip)
     try:
@@ -329,6 +339,68 @@ def poll_training(ctx: AppContext, state: Any) -> tuple:
         bar = "█" * int(20 * st.fraction) + "░" * (20 - int(20 * st.fraction))
         ret = "" if st.last_return is None else f" · last return {st.last_return:.1f}"
         progress = f"`{bar}` {st.message}{ret}"  # shown in the train tab and in the banner
-        return (progress, gr.Timer(active=True), *skip[:5], progress, gr.skip())
+        banner_at = REFRESHED.index("banner")
+        return (progress, gr.Timer(active=True), *skip[:banner_at], progress, *skip[banner_at + 1:])
     message = st.message if st.state == "done" else warn(st.message)
     return (message, gr.Timer(active=False), *refresh(ctx))
+
+
+# ---------------------------------------------------------------------------------------- 6. learning curves
+def _paths(paths: Any) -> list[Any]:
+    return list(paths) if isinstance(paths, list | tuple) else [paths]
+
+
+@friendly(2)
+def learning_curves(ctx: AppContext, paths: Any) -> tuple[Any, str]:
+    """Evaluation return against env steps of the selected checkpoints (mean and spread over seeds of one
+    setting), beside Dreamer's published curve on the task."""
+    return curves.learning_curves(ctx.catalog, _paths(paths))
+
+
+@friendly(2)
+def theory(ctx: AppContext, paths: Any) -> tuple[Any, str]:
+    """The TPC family's InfoNCE terms over training against their log K bounds."""
+    return curves.theory(ctx.catalog, _paths(paths))
+
+
+def default_curves(infos: list[CheckpointInfo]) -> list[str]:
+    """What the Learning curves tab opens on: the seeds of the default checkpoint's setting family (same method,
+    task and background, trained online) and the other methods' checkpoints on that task and background."""
+    if not infos:
+        return []
+    first = next(i for i in infos if i.path == default_single(infos))
+    same = [i for i in infos if i.task == first.task and i.background == first.background
+            and not i.world_model_only and i.method in TRIO and i.reward_scale == first.reward_scale]
+    same.sort(key=lambda i: (_trio_rank(i.method), "/" in i.name and not i.name.startswith("seeds/"), i.name))
+    return [i.path for i in same][:curves.MAX_CURVES]
+
+
+# ---------------------------------------------------------------------------------------- 0. tour
+def tour_question(key: Any) -> str:
+    try:
+        return tour.question_markdown(tour.step_of(key))
+    except AppError as e:
+        return warn(str(e))
+
+
+@friendly(5, status_index=4)
+def tour_step(ctx: AppContext, key: Any, progress: Any = None) -> tuple[Any, Any, str, str, str]:
+    """One step of the tour: (plot, image, caption, verdict, status), the plot or the image shown."""
+    say = reporter(progress)
+    if say is not None:
+        say("computing the figure")
+
+    def probe_grid(paths: list[str]) -> tuple[Any, str]:  # the Probes tab's figure; errors stay AppErrors
+        return probes.__wrapped__(ctx, paths, "random", 0, tour.TOUR_PROBE_STEPS, progress)
+
+    shown = tour.show(ctx.catalog, ctx.tour_data, key, probe_grid)
+    plot = gr.update(value=shown.figure, visible=True) if shown.figure is not None else gr.update(visible=False)
+    image = gr.update(value=shown.image, visible=True) if shown.image is not None else gr.update(visible=False)
+    return plot, image, shown.caption, shown.verdict, ""
+
+
+def tour_settings(ctx: AppContext, key: Any) -> dict[str, Any]:
+    """The tab and control values the step's button opens (see :func:`app.tour.settings`); AppError on bad
+    input or when nothing listed can reproduce the step."""
+    return tour.settings(ctx.catalog, key)
+

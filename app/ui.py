@@ -1,4 +1,5 @@
-"""The Gradio page: five tabs wired to :mod:`app.handlers`. Per-visitor values live in ``gr.State``.
+"""The Gradio page: the tour and six instrument tabs wired to :mod:`app.handlers`. Per-visitor values live in
+``gr.State``.
 
 Components carry ``elem_id`` s (``rollout-run``, ``latents-plot`` ...) for the browser tests.
 """
@@ -12,6 +13,8 @@ from typing import Any
 import gradio as gr
 
 from app import handlers as h
+from app import tour
+from app.catalog import AppError
 from app.handlers import AppContext
 from app.jobs import METHODS, PRESET_STEPS
 from app.session import MAX_HORIZON, MAX_STEPS, OBSERVE, SPLITS, backgrounds
@@ -20,7 +23,8 @@ from app.viewer3d import COLOR_MODES
 INTRO = """# TPC study app
 Study agents trained with **Temporal Predictive Coding** (Nguyen et al., ICML 2021) and its baselines:
 watch a policy act, compare imagination with reality, look at the latent space (2D here, 3D in the Viser
-view) and at what probe decoders can reconstruct from it, and see how the reward weight λ4 matters."""
+view) and at what probe decoders can reconstruct from it, and see how the reward weight λ4 matters. New here? The
+**Tour** walks through the paper's claims, one figure and one measured verdict at a time."""
 
 PROGRESS = gr.Progress()  # gradio fills in a per-request tracker for handlers declaring this default
 _HOST = re.compile(r"^[A-Za-z0-9.\-]+$")
@@ -60,7 +64,22 @@ def build(ctx: AppContext) -> gr.Blocks:
             train_debug = gr.Button("Train a debug checkpoint (seconds)", variant="primary", scale=0,
                                     size="sm", min_width=260, visible=banner_button["visible"], elem_id="train-debug")
             refresh = gr.Button("↻ Refresh checkpoints", scale=0, size="sm", min_width=200, elem_id="refresh")
-        with gr.Tabs():
+        with gr.Tabs(selected="tour") as tabs:
+            with gr.Tab("Tour", id="tour", elem_id="tab-tour"):
+                first_step = tour.STEPS[0]
+                with gr.Row():
+                    g_step = gr.Radio([(tour.TITLES[k], k) for k in tour.STEP_KEYS], value=first_step.key,
+                                      label="step", elem_id="tour-step", scale=4)
+                    g_prev = gr.Button("◀ previous", size="sm", scale=0, min_width=110, elem_id="tour-prev")
+                    g_next = gr.Button("next ▶", size="sm", scale=0, min_width=110, elem_id="tour-next")
+                g_question = gr.Markdown(tour.question_markdown(first_step), elem_id="tour-question")
+                g_plot = gr.Plot(elem_id="tour-plot")
+                g_image = gr.Image(label="truth, then each method's probe reconstruction", format="png",
+                                   interactive=False, visible=False, elem_id="tour-image")
+                g_caption = gr.Markdown(elem_id="tour-caption")
+                g_verdict = gr.Markdown(elem_id="tour-verdict")
+                g_open = gr.Button(first_step.button, variant="primary", elem_id="tour-open")
+                g_status = gr.Markdown(elem_id="tour-status")
             with gr.Tab("Live rollout", id="rollout", elem_id="tab-rollout"):
                 with gr.Row():
                     r_ckpt = gr.Dropdown(opts, value=first, label="checkpoint", elem_id="rollout-checkpoint",
@@ -134,8 +153,20 @@ def build(ctx: AppContext) -> gr.Blocks:
                 t_run = gr.Button("Start training", variant="primary", elem_id="train-start")
                 t_status = gr.Markdown(elem_id="train-status")
                 timer = gr.Timer(1.0, active=False)
+            with gr.Tab("Learning curves", id="curves", elem_id="tab-curves") as c_tab:
+                c_ckpts = gr.Dropdown(opts, value=h.default_curves(ctx.catalog.checkpoints()), multiselect=True,
+                                      max_choices=h.curves.MAX_CURVES, allow_custom_value=True,
+                                      label=f"checkpoints (up to {h.curves.MAX_CURVES}, one task; seeds of one "
+                                      "setting are averaged)", elem_id="curves-checkpoints")
+                c_run = gr.Button("Plot", variant="primary", elem_id="curves-run")
+                c_status = gr.Markdown(elem_id="curves-status")
+                c_plot = gr.Plot(elem_id="curves-plot")
+                gr.Markdown("### Theory: the InfoNCE terms against their bound log K\nWhat each run recorded over "
+                            "training (cards of runs trained since the project kept this history).")
+                c_theory_status = gr.Markdown(elem_id="theory-status")
+                c_theory = gr.Plot(elem_id="theory-plot")
 
-        lists = [r_ckpt, i_ckpt, l_ckpts, p_ckpts, w_scale, banner, train_debug]
+        lists = [r_ckpt, i_ckpt, l_ckpts, p_ckpts, w_scale, banner, train_debug, c_ckpts]  # h.REFRESHED's order
         # ------------------------------------------------------------------ events
         def on_load(st: dict, request: gr.Request) -> tuple[dict, str]:
             st = dict(st or {})
@@ -179,6 +210,60 @@ def build(ctx: AppContext) -> gr.Blocks:
         w_scale.change(reward_weight, [w_scale], [w_plot, w_status], api_name="reward_weight")
         demo.load(lambda s: h.reward_weight(ctx, s) if s else (gr.skip(), ""), [w_scale], [w_plot, w_status],
                   api_visibility="private")
+
+        # ---- learning curves and theory: cheap (cards only), drawn when the tab opens or the selection changes
+        def learning_curves(checkpoints):
+            return h.learning_curves(ctx, checkpoints)
+
+        def theory(checkpoints):
+            return h.theory(ctx, checkpoints)
+
+        c_run.click(learning_curves, [c_ckpts], [c_plot, c_status], api_name="curves")
+        c_run.click(theory, [c_ckpts], [c_theory, c_theory_status], api_name="theory")
+        for trigger in (c_tab.select, c_ckpts.change):
+            trigger(learning_curves, [c_ckpts], [c_plot, c_status], api_visibility="private",
+                    trigger_mode="always_last")
+            trigger(theory, [c_ckpts], [c_theory, c_theory_status], api_visibility="private",
+                    trigger_mode="always_last")
+
+        # ---- tour: the figure of a step is computed when it is shown; its button opens the instrument tab
+        controls = {"rollout-checkpoint": r_ckpt, "rollout-background": r_common[0], "rollout-split": r_common[1],
+                    "latents-checkpoints": l_ckpts, "latents-background": l_common[0], "latents-split": l_common[1],
+                    "latents-color": l_color, "probes-checkpoints": p_ckpts, "probes-background": p_common[0],
+                    "probes-seed": p_common[1], "probes-steps": p_common[2], "curves-checkpoints": c_ckpts}
+
+        def tour_step(key, progress=PROGRESS):
+            return h.tour_step(ctx, key, progress)
+
+        def tour_text(key):
+            try:
+                step = tour.step_of(key)
+            except AppError as e:
+                return h.warn(str(e)), gr.skip()
+            return tour.question_markdown(step), gr.update(value=step.button)
+
+        def tour_move(key, by):
+            keys = tour.STEP_KEYS
+            i = keys.index(key) if key in keys else 0
+            return keys[min(max(i + by, 0), len(keys) - 1)]
+
+        def tour_open(key):
+            try:
+                values = h.tour_settings(ctx, key)
+            except AppError as e:
+                return (gr.skip(),) * (1 + len(controls)) + (h.warn(str(e)),)
+            tab = values.pop("tab")
+            return (gr.Tabs(selected=tab), *[values.get(k, gr.skip()) for k in controls],
+                    f"Opened the **{tab}** tab with this step's settings; its button runs it.")
+
+        tour_outputs = [g_plot, g_image, g_caption, g_verdict, g_status]
+        g_step.change(tour_text, [g_step], [g_question, g_open], api_visibility="private")
+        g_step.change(tour_step, [g_step], tour_outputs, api_name="tour_step", concurrency_limit=4,
+                      trigger_mode="always_last")
+        demo.load(tour_step, [g_step], tour_outputs, api_visibility="private")
+        g_prev.click(lambda k: tour_move(k, -1), [g_step], [g_step], api_visibility="private")
+        g_next.click(lambda k: tour_move(k, 1), [g_step], [g_step], api_visibility="private")
+        g_open.click(tour_open, [g_step], [tabs, *controls.values(), g_status], api_name="tour_open")
 
         def train(st, preset, method, background, reward_scale, steps, seed):
             return h.start_training(ctx, st, preset, method, background, reward_scale, steps, seed)

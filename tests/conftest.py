@@ -66,6 +66,25 @@ def _debug_runs(tmp_path_factory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="session")
+def debug_random_checkpoints(tmp_path_factory) -> dict[str, Path]:
+    """Debug-preset runs of TPC, SPC and Dreamer trained online under the random background (seconds each), for
+    the views that look for random-background models (the probes, the tour)."""
+    from tpc_core.config import make_config
+    from tpc_core.train import CHECKPOINT, train
+
+    root = tmp_path_factory.mktemp("debug-random-runs")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for method in DEBUG_METHODS:
+            cfg = make_config("debug", method, env={"background": "random"})
+            train(cfg, root / method, progress=False, tensorboard=False)
+    finally:
+        torch.set_num_threads(threads)
+    return {m: root / m / CHECKPOINT for m in DEBUG_METHODS}
+
+
+@pytest.fixture(scope="session")
 def debug_checkpoints(_debug_runs) -> Callable[[Path, tuple[str, ...]], dict[str, Path]]:
     """``debug_checkpoints(folder, methods)``: copies of debug-preset checkpoints (trained once per session, a few
     seconds each) as ``folder/debug_<method>.safetensors``, so that each test module has files of its own."""

@@ -1,18 +1,26 @@
 """The training card: what a run was, what it cost and what it returned, stored in every checkpoint.
 
 A versioned dataclass with a JSON round trip (:meth:`TrainingCard.to_json` / :meth:`TrainingCard.from_json`).
-Version 1 cards (plain dicts, before this class) read as version 2: ``world_model_only`` is then derived from
-their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour learning).
+Version 1 cards (plain dicts, before this class) read as the current version: ``world_model_only`` is then
+derived from their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour
+learning). Version 3 adds ``history``: the objective's terms and their bounds over training (cards before it have
+none).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-CARD_VERSION = 2
+CARD_VERSION = 3
+#: What a card keeps of a run's ``metrics.jsonl`` (:func:`history_from_metrics`): every logged key with one of
+#: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``) and these keys.
+HISTORY_PREFIXES = ("term/", "bound/")
+HISTORY_KEYS = ("train/return", "eval/return")
 
 
 @dataclass
@@ -50,6 +58,9 @@ class TrainingCard:
     world_model_only: bool = False  # no behaviour learning: its evaluation returns are of an untrained actor
     replay_provenance: dict[str, Any] | None = None  # where given-in-advance episodes came from
     exported_from: str | None = None
+    #: ``{"env_steps": [...], "term/tpc": [...], "bound/tpc": [...], ...}``, one entry per logged episode
+    #: (None where a row lacks the key); what the app's theory figure draws. None on cards before version 3.
+    history: dict[str, list[float | None]] | None = None
     version: int = CARD_VERSION
 
     @property
@@ -93,3 +104,33 @@ class TrainingCard:
     @classmethod
     def from_json(cls, text: str) -> TrainingCard:
         return cls.from_dict(json.loads(text))
+
+
+def history_from_metrics(path: str | Path) -> dict[str, list[float | None]] | None:
+    """The card's ``history`` from a run's ``metrics.jsonl``: the rows that carry any :data:`HISTORY_PREFIXES` or
+    :data:`HISTORY_KEYS` key, one per env step (the last logged wins: a resumed run logs some steps twice), as
+    columns; ``None`` when the file is missing or has no such row. Unreadable lines (a crash mid-write) are
+    skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    rows: dict[int, dict[str, float]] = {}
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if not isinstance(row, dict) or "event" in row or not isinstance(row.get("env_steps"), int):
+            continue
+        kept = {k: float(v) for k, v in row.items() if isinstance(v, int | float) and not isinstance(v, bool)
+                and (k.startswith(HISTORY_PREFIXES) or k in HISTORY_KEYS)}
+        if kept:
+            rows[row["env_steps"]] = kept
+    if not rows:
+        return None
+    steps = sorted(rows)
+    keys = sorted({k for r in rows.values() for k in r})
+    out: dict[str, list[float | None]] = {"env_steps": [float(s) for s in steps]}
+    for k in keys:
+        out[k] = [v if (v := rows[s].get(k)) is not None and math.isfinite(v) else None for s in steps]
+    return out

@@ -23,7 +23,7 @@ import torch
 
 from . import checkpoint
 from .agent import Agent
-from .card import Evaluation, TrainingCard
+from .card import Evaluation, TrainingCard, history_from_metrics
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, eval_split, make_config, setting, to_dict
 from .precision import cpu_info
@@ -197,13 +197,14 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         logger.close()
         if bar is not None:
             bar.close()
-    return _card(card, counters)
+    return _card(card, counters, out)
 
 
-def _card(card: TrainingCard, counters: dict[str, Any]) -> TrainingCard:
-    """The card with the counters so far."""
+def _card(card: TrainingCard, counters: dict[str, Any], out: Path) -> TrainingCard:
+    """The card with the counters so far and the history of the run's ``metrics.jsonl`` in ``out``."""
     peak = counters.get("peak_rss_gib")
     return dataclasses.replace(card, env_steps=counters["env_steps"], updates=counters["updates"],
+                               history=history_from_metrics(out / "metrics.jsonl") or card.history,
                                wall_time_s=round(counters["wall_time"], 1),
                                skipped_updates=counters.get("skipped_updates", 0),
                                peak_rss_gib=round(peak, 2) if peak is not None else card.peak_rss_gib,
@@ -212,7 +213,7 @@ def _card(card: TrainingCard, counters: dict[str, Any]) -> TrainingCard:
 
 def _write(path: Path, agent: Agent, card: TrainingCard, counters: dict[str, Any], rng) -> None:
     try:
-        checkpoint.save(path, agent, _card(card, counters), counters, rng)
+        checkpoint.save(path, agent, _card(card, counters, path.parent), counters, rng)
     except ValueError as e:  # non-finite weights: keep the previous checkpoint
         print(f"warning: checkpoint not written: {e}", file=sys.stderr)
 

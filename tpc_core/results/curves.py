@@ -12,7 +12,9 @@ comes from the cards the training runs wrote; nothing is typed in by hand.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,28 @@ import numpy as np
 from ..checkpoint import read_card
 from ..config import setting
 from .blocks import rewrite_block
+
+ROOT = Path(__file__).resolve().parents[2]
+#: Dreamer's published evaluation returns (danijar/dreamer ``scores/dreamer.json``, 5 seeds per task, MIT
+#: licence; see ``assets/published/README.md``).
+PUBLISHED_DREAMER = ROOT / "assets" / "published" / "dreamer_v1_scores.json"
+
+
+@cache
+def _published(path: Path) -> tuple[dict, ...]:
+    return tuple(json.loads(path.read_text()))
+
+
+def published_dreamer(task: str, path: Path = PUBLISHED_DREAMER) -> dict[str, np.ndarray] | None:
+    """Dreamer's published curve on ``task`` (this project's name, e.g. ``cartpole_swingup``): ``{"env_steps",
+    "mean", "std", "seeds"}`` over the env steps every seed reports, or ``None`` where the file has no such task."""
+    runs = [r for r in _published(path) if r.get("task") == f"dmc_{task}"]
+    if not runs:
+        return None
+    n = min(len(r["xs"]) for r in runs)  # seeds stop at different lengths; keep what all of them report
+    ys = np.array([r["ys"][:n] for r in runs], dtype=float)
+    return {"env_steps": np.asarray(runs[0]["xs"][:n], dtype=float), "mean": ys.mean(0), "std": ys.std(0),
+            "seeds": np.array(len(runs))}
 
 
 def card_of(path: Path) -> dict:

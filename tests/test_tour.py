@@ -1,0 +1,212 @@
+"""The tour, the learning curves and the theory figure without a browser: the training history a card keeps,
+grouping seeds, Dreamer's published curve, clear messages for mixed tasks and missing records, and every tour
+step's figure, verdict and settings. Debug checkpoints are trained on the fly (seconds)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import warnings
+from pathlib import Path
+
+import pytest
+
+from app import handlers as h
+from app import tour
+from app.catalog import AppError, Catalog
+from app.handlers import AppContext
+from app.jobs import TrainJobs
+from app.session import Session
+from tpc_core import checkpoint
+from tpc_core.card import Evaluation, history_from_metrics
+
+pytestmark = pytest.mark.filterwarnings("ignore::Warning:gradio.queueing")
+
+
+def recard(src: Path, dst: Path, **fields) -> Path:
+    """A copy of a checkpoint whose card has ``fields`` changed (the weights as they were)."""
+    agent, card, counters, rng = checkpoint.load(src)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    return checkpoint.save(dst, agent, dataclasses.replace(card, **fields), counters, rng)
+
+
+def quiet(fn, *args):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return fn(*args)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory, debug_checkpoints, debug_random_checkpoints) -> Path:
+    """tpc (2 seeds), spc, dreamer on the debug task's standard background; tpc/spc/dreamer under random."""
+    root = tmp_path_factory.mktemp("tour") / "checkpoints"
+    made = debug_checkpoints(root, ("tpc", "spc", "dreamer"))
+    card = checkpoint.read_card(made["tpc"])
+    shifted = [Evaluation(e.env_steps, e.return_mean + 10.0, 0.0, [e.return_mean + 10.0]) for e in card.eval]
+    recard(made["tpc"], root / "seeds" / "debug_tpc_s1.safetensors", seed=1, eval=shifted)
+    for m, path in debug_random_checkpoints.items():
+        shutil.copy2(path, root / f"debug_{m}_random.safetensors")
+    return root
+
+
+@pytest.fixture(scope="module")
+def ctx(folder, tmp_path_factory) -> AppContext:
+    import torch
+
+    torch.set_num_threads(1)
+    catalog = Catalog(folder)
+    return AppContext(catalog, Session(catalog), TrainJobs(tmp_path_factory.mktemp("runs"), catalog))
+
+
+def path(ctx: AppContext, name: str) -> str:
+    return next(i.path for i in ctx.catalog.checkpoints() if i.name == name)
+
+
+# ---------------------------------------------------------------------------------------- history
+def test_a_card_keeps_the_infonce_terms_and_their_bounds(debug_checkpoints, tmp_path):
+    made = debug_checkpoints(tmp_path, ("tpc",))
+    hist = checkpoint.read_card(made["tpc"]).history
+    steps = hist["env_steps"]
+    assert steps == sorted(steps) and len(steps) >= 2 and len(hist["term/tpc"]) == len(steps)
+    k = {round(b, 6) for b in hist["bound/tpc"] if b is not None}
+    assert len(k) == 1 and next(iter(k)) > 0  # log K: one candidate count through the run
+    assert all(t is None or t <= next(iter(k)) + 1e-6 for t in hist["term/tpc"])  # InfoNCE never exceeds log K
+    out, card = checkpoint.export(made["tpc"], tmp_path / "compact.safetensors")
+    assert checkpoint.read_card(out).history == hist
+
+
+def test_history_from_metrics_keeps_the_last_row_per_step_and_skips_junk(tmp_path):
+    log = tmp_path / "metrics.jsonl"
+    log.write_text("\n".join([
+        json.dumps({"env_steps": 0, "event": "start", "precision": "fp32"}),
+        json.dumps({"env_steps": 1000, "term/tpc": 1.0, "bound/tpc": 2.0, "loss/model": 5.0}),
+        json.dumps({"env_steps": 2000, "term/tpc": 1.5, "bound/tpc": 2.0}),
+        json.dumps({"env_steps": 2000, "term/tpc": 1.7, "bound/tpc": 2.0, "eval/return": 50.0}),  # resumed
+        json.dumps({"env_steps": 3000, "speed/env_fps": 100.0}),
+        '{"env_steps": 4000, "term/t',  # a crash mid-line
+    ]))
+    hist = history_from_metrics(log)
+    assert hist == {"env_steps": [1000.0, 2000.0], "bound/tpc": [2.0, 2.0], "eval/return": [None, 50.0],
+                    "term/tpc": [1.0, 1.7]}
+    assert history_from_metrics(tmp_path / "missing.jsonl") is None
+
+
+def test_export_takes_a_missing_history_from_the_run_folder(debug_checkpoints, tmp_path):
+    made = debug_checkpoints(tmp_path / "src", ("tpc",))
+    run = tmp_path / "run"
+    old = recard(made["tpc"], run / "checkpoint.safetensors", history=None)
+    (run / "metrics.jsonl").write_text(json.dumps({"env_steps": 500, "term/tpc": 0.5, "bound/tpc": math.log(8)}))
+    out, _ = checkpoint.export(old, tmp_path / "compact.safetensors")
+    assert checkpoint.read_card(out).history["term/tpc"] == [0.5]
+
+
+# ---------------------------------------------------------------------------------------- learning curves
+def test_learning_curves_average_seeds_beside_the_published_curve(ctx):
+    paths = [path(ctx, "debug_tpc"), path(ctx, "seeds/debug_tpc_s1"), path(ctx, "debug_dreamer")]
+    fig, status = h.learning_curves(ctx, paths)
+    names = [t.name for t in fig.data if t.name]
+    tpc = next(t for t in fig.data if t.name and t.name.startswith("tpc"))
+    assert "(n=2 seeds)" in tpc.name and any(n.startswith("dreamer") and "(n=1 seed)" in n for n in names)
+    cards = [checkpoint.read_card(p) for p in paths[:2]]
+    first = [c.eval[0].return_mean for c in cards]
+    assert tpc.y[0] == pytest.approx(sum(first) / 2)  # the mean over the two seeds
+    assert any(t.fill == "toself" for t in fig.data)  # the spread band
+    published = next(t for t in fig.data if t.name and "published" in t.name)
+    assert published.x[0] == 5 and len(published.x) >= 2 and "danijar/dreamer" in status  # cartpole_balance
+
+
+def test_learning_curves_say_what_they_cannot_draw(ctx, folder):
+    other = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_cheetah.safetensors",
+                   task="cheetah_run")
+    blank = recard(folder / "debug_spc.safetensors", folder / "other" / "debug_spc_noeval.safetensors", eval=[])
+    try:
+        _, status = quiet(h.learning_curves, ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_tpc_cheetah")])
+        assert status.startswith("⚠️") and "2 tasks (cartpole_balance, cheetah_run)" in status
+        _, status = quiet(h.learning_curves, ctx, [path(ctx, "other/debug_spc_noeval")])
+        assert status.startswith("⚠️ none of the selected checkpoints recorded an evaluation")
+        fig, status = h.learning_curves(ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_spc_noeval")])
+        assert "No evaluation recorded (left out): other/debug_spc_noeval" in status
+        _, status = quiet(h.learning_curves, ctx, ["/etc/passwd"])
+        assert "unknown checkpoint" in status
+        _, status = quiet(h.learning_curves, ctx, [])
+        assert "choose between 1 and 8" in status
+    finally:
+        other.unlink()
+        blank.unlink()
+
+
+def test_theory_draws_each_term_against_log_k(ctx, folder):
+    fig, status = h.theory(ctx, [path(ctx, "debug_tpc"), path(ctx, "debug_dreamer")])
+    names = [t.name for t in fig.data]
+    assert "debug_tpc tpc" in names and "log K (debug_tpc)" in names
+    assert "Left out (no InfoNCE history): debug_dreamer" in status and "of its bound log K" in status
+    _, status = quiet(h.theory, ctx, [path(ctx, "debug_dreamer")])
+    assert status.startswith("⚠️ nothing to draw") and "no InfoNCE term" in status
+    old = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_old.safetensors", history=None)
+    try:
+        _, status = quiet(h.theory, ctx, [path(ctx, "other/debug_tpc_old")])
+        assert "no training history in the card" in status
+    finally:
+        old.unlink()
+
+
+# ---------------------------------------------------------------------------------------- tour
+def test_every_tour_step_has_a_figure_a_verdict_and_settings(ctx):
+    listed = {i.path for i in ctx.catalog.checkpoints()}
+    for step in tour.STEPS:
+        plot, image, caption, verdict, status = h.tour_step(ctx, step.key)
+        assert status == "", f"{step.key}: {status}"
+        assert plot["visible"] != image["visible"], f"{step.key}: shows exactly one of plot and image"
+        shown = plot if plot["visible"] else image
+        assert shown["value"] is not None, f"{step.key}: empty figure"
+        assert verdict.startswith("**Measured"), f"{step.key}: {verdict}"
+        if step.claims:
+            assert all(f"· {p}" in verdict for p in step.claims)
+        values = h.tour_settings(ctx, step.key)
+        assert values.pop("tab") == step.tab
+        for key, value in values.items():
+            assert key.split("-")[0] == step.tab or (step.tab == "curves" and key.startswith("curves"))
+            for p in (value if isinstance(value, list) else [value]):
+                if isinstance(p, str) and p.endswith(".safetensors"):
+                    assert p in listed
+
+
+def test_tour_verdicts_are_the_claims_rows(ctx):
+    from tpc_core.results.claims import claims
+
+    rows = claims(ctx.catalog.checkpoint_dir, Path("/nonexistent"), tour.RANDOM_RETURN, {}, Path("/nonexistent"))
+    _, _, _, verdict, _ = h.tour_step(ctx, "a")
+    for claim, numbers, outcome in rows:
+        if claim.startswith("(a)"):
+            assert f"**{outcome}** · {claim}: {numbers}" in verdict
+
+
+def test_tour_probe_step_reconstructs_the_random_background_models(ctx):
+    _, image, caption, _, _ = h.tour_step(ctx, "c")
+    assert image["visible"] and image["value"].ndim == 3
+    assert "| tpc |" in caption and "| dreamer |" in caption and "foreground MSE" in caption
+    values = h.tour_settings(ctx, "c")
+    assert values["probes-background"] == "random" and len(values["probes-checkpoints"]) == 3
+
+
+def test_tour_refuses_unknown_steps_and_explains_missing_runs(ctx, tmp_path):
+    *_, status = quiet(h.tour_step, ctx, "z")
+    assert status.startswith("⚠️ tour step must be one of: a, b, c, d, e, theory")
+    with pytest.raises(AppError, match="tour step must be one of"):
+        h.tour_settings(ctx, ["a"])
+    empty = Catalog(tmp_path / "none")
+    bare = AppContext(empty, Session(empty), TrainJobs(tmp_path / "runs", empty))
+    *_, status = quiet(h.tour_step, bare, "a")
+    assert "does not exist" in status
+    plot, image, caption, verdict, _ = h.tour_step(ctx, "e")  # no online random-background run of the corpus
+    assert "not trained" in str(plot["value"].layout.xaxis) or "not trained" in json.dumps(plot["value"].to_dict())
+    assert "n/a" in verdict
+
+
+def test_returns_figure_marks_runs_not_trained_and_draws_seeds():
+    fig = tour.returns_figure([("TPC", "s", [(100.0, 10), (120.0, 10)]), ("SPC", "s", None)], "t", (73, "random"))
+    bars = fig.data[0]
+    assert list(bars.x) == ["TPC", "SPC (not trained)"] and bars.y[0] == pytest.approx(110.0)
+    assert bars.error_y.array[0] == pytest.approx(10.0) and list(fig.data[1].y) == [100.0, 120.0]

@@ -364,14 +364,15 @@ def theory(ctx: AppContext, paths: Any) -> tuple[Any, str]:
 
 
 def default_curves(infos: list[CheckpointInfo]) -> list[str]:
-    """What the Learning curves tab opens on: the seeds of the default checkpoint's setting family (same method,
-    task and background, trained online) and the other methods' checkpoints on that task and background."""
+    """What the Learning curves tab opens on: the default checkpoint and its seeds (``seeds/``), and the other
+    methods of TRIO on the same task and background (top level only: sub-folders hold variants)."""
     if not infos:
         return []
     first = next(i for i in infos if i.path == default_single(infos))
     same = [i for i in infos if i.task == first.task and i.background == first.background
-            and not i.world_model_only and i.method in TRIO and i.reward_scale == first.reward_scale]
-    same.sort(key=lambda i: (_trio_rank(i.method), "/" in i.name and not i.name.startswith("seeds/"), i.name))
+            and not i.world_model_only and i.method in TRIO and i.reward_scale == first.reward_scale
+            and (not _in_subfolder(i) or (i.method == first.method and i.name.startswith("seeds/")))]
+    same.sort(key=lambda i: (_trio_rank(i.method), i.name))
     return [i.path for i in same][:curves.MAX_CURVES]
 
 

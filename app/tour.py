@@ -126,9 +126,12 @@ class TourData:
                     "rows": claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality),
                     "returns": {
                         "main": fr(folder, results),
+                        "batch": fr(folder, results, negatives="batch"),
                         "paper_video": fr(folder, results, reward_scale=claims_mod.PAPER_VIDEO_REWARD),
                         "corpus": fr(folder, results, **corpus),
                         "corpus_r1000": fr(folder, results, reward_scale=claims_mod.PAPER_VIDEO_REWARD, **corpus),
+                        # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
+                        "ablations": fr(folder / "ablations", results, negatives="batch"),
                     }}
                 self._key = key
             return self._value
@@ -244,14 +247,16 @@ def _figure_c(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> 
 
 
 def _figure_d(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> Shown:
-    runs = data["returns"]["main"]
-    bars = []
-    for bg, series in (("none", "standard background"), ("video", "natural video (legacy clips)")):
-        for method, label in (("tpc", "TPC"), ("spc", "SPC only"), ("unstable_tpc", "TPC without SPC")):
-            bars.append((label, series, runs.get((method, bg))))
+    r = data["returns"]
+    standard = "standard background (candidates from the batch: the cpu preset)"
+    video = "natural video (the paper's candidates, legacy clips)"
+    bars = [("TPC", standard, r["batch"].get(("tpc", "none"))), ("SPC only", standard, r["batch"].get(("spc", "none"))),
+            ("TPC without SPC", standard, r["ablations"].get(("unstable_tpc", "none"))),
+            ("TPC", video, r["main"].get(("tpc", "video"))), ("SPC only", video, r["main"].get(("spc", "video")))]
     return Shown(returns_figure(bars, "ablations: TPC against its parts",
                                 (LEARNED, f"learning: {LEARNED:.0f} (random actions x {1 + claims_mod.MARGIN:g})")),
-                 None, "TPC without SPC (`--method unstable_tpc`) is not among the trained runs yet where marked.", "")
+                 None, "Each series compares runs with the same InfoNCE candidates. TPC without SPC (`--method "
+                 "unstable_tpc`) trains through `python -m tpc_core.sweep sweeps/ablations.toml --loopback`.", "")
 
 
 def _figure_e(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> Shown:

@@ -48,13 +48,19 @@ def shoot(url: str, out: Path) -> list[Path]:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.goto(url)
-        page.wait_for_selector("#rollout-run")
+        page.wait_for_selector("#tour-question")
 
         def save(name: str) -> None:
             path = out / f"{name}.png"
             page.screenshot(path=str(path), full_page=True)
             shots.append(path)
 
+        page.wait_for_function("() => document.querySelector('#tour-verdict')?.innerText.includes('Measured')",
+                               timeout=120_000)
+        page.wait_for_selector("#tour-plot .js-plotly-plot", timeout=60_000)
+        save("0_tour")
+        page.get_by_role("tab", name="Live rollout").click()
+        page.wait_for_selector("#rollout-run")
         page.click("#rollout-background label:has-text('video')")
         page.click("#rollout-run")
         page.wait_for_selector("#rollout-video video", timeout=180_000)
@@ -89,6 +95,10 @@ def shoot(url: str, out: Path) -> list[Path]:
         page.get_by_role("tab", name="Reward weight").click()
         page.wait_for_selector("#reward-plot .js-plotly-plot", timeout=60_000)
         save("5_reward_weight")
+
+        page.get_by_role("tab", name="Learning curves").click()
+        page.wait_for_selector("#curves-plot .js-plotly-plot", timeout=60_000)
+        save("6_learning_curves")
         browser.close()
     return shots
 

@@ -420,3 +420,34 @@ def test_a_crafted_checkpoint_is_named_in_the_listing_and_the_others_still_serve
     assert [i.name for i in infos] == ["good"]
     assert any("huge" in p and "model.deter_dim" in p for p in problems), problems
     assert any("noobj" in p and "objective.name" in p for p in problems), problems
+
+
+def test_every_view_works_on_cheetah_run(tmp_path):
+    """cheetah_run (6 actions, a body that covers far more pixels than the cart): debug TPC and Dreamer runs of
+    that task through every view of the app."""
+    from tpc_core.config import make_config
+    from tpc_core.train import CHECKPOINT, train
+
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    for method in ("tpc", "dreamer"):
+        cfg = make_config("debug", method, env={"task": "cheetah_run"})
+        train(cfg, tmp_path / method, progress=False, tensorboard=False)
+        (folder / f"{method}_cheetah.safetensors").write_bytes((tmp_path / method / CHECKPOINT).read_bytes())
+    cheetah = make_ctx(folder, tmp_path / "runs")
+    paths = [i.path for i in cheetah.catalog.checkpoints()]
+    assert {i.task for i in cheetah.catalog.checkpoints()} == {"cheetah_run"} and len(paths) == 2
+    *_, (image, status, video) = list(h.rollout(cheetah, paths[0], "video", "test", 0, 8, 60))
+    assert status.startswith("return") and Path(video).is_file()
+    picture, _, status = quiet(h.imagine, cheetah, paths, "none", "train", 0, 0, 2, 4)
+    assert picture.ndim == 3 and "imagined 4 steps" in status, status
+    _, status = quiet(h.latents, cheetah, "", paths, "video", "test", 0, 0, "time")
+    assert "| tpc |" in status and "| dreamer |" in status, status
+    picture, status = quiet(h.probes, cheetah, paths, "random", 0, 0)
+    assert picture.ndim == 3 and "foreground MSE" in status, status
+    _, status = quiet(h.reward_weight, cheetah, "1")
+    assert "2 checkpoint(s)" in status
+    _, status = h.learning_curves(cheetah, paths)
+    assert "**cheetah_run**" in status and "Dreamer as published" in status
+    _, status = h.theory(cheetah, paths)
+    assert "of its bound log K" in status and "Left out (no InfoNCE history): dreamer_cheetah" in status

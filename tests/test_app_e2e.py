@@ -1,7 +1,8 @@
 """The study app in a real headless browser (Debian Chromium driven by Playwright, never a downloaded one):
 open the page, run a rollout and see the streamed frames and a playable video, switch the background in the
 Latents tab and see the 2D plot and the Viser canvas change, for this visitor only, with no request leaving
-127.0.0.1."""
+127.0.0.1; walk every step of the tour (figure, verdict, and the button that opens the instrument tab with the
+step's settings)."""
 
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ def test_page_rollout_background_switch_and_viser(app_server):
             requests: list[str] = []
             page.on("request", lambda r: requests.append(r.url))
             page.goto(url)
+            page.get_by_role("tab", name="Live rollout").click()  # the page opens on the tour
             page.wait_for_selector("#rollout-run")
 
             # ---- live rollout: frames stream into the page, then an H.264 video that the browser plays
@@ -107,3 +109,108 @@ def test_page_rollout_background_switch_and_viser(app_server):
             browser.close()
     outside = [u for u in requests if not u.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:"))]
     assert not outside, f"requests left the machine: {outside[:5]}"
+
+
+# ---------------------------------------------------------------------------------------- the tour
+@pytest.fixture(scope="module")
+def tour_server(tmp_path_factory, debug_checkpoints, debug_random_checkpoints, free_port):
+    """Debug TPC, SPC and Dreamer on the standard background and under the random one, so every step has a
+    figure to draw."""
+    import shutil
+
+    from app.__main__ import create, launch, shutdown
+
+    root = tmp_path_factory.mktemp("e2e-tour")
+    folder = root / "checkpoints"
+    debug_checkpoints(folder, ("tpc", "spc", "dreamer"))
+    for method, path in debug_random_checkpoints.items():
+        shutil.copy2(path, folder / f"debug_{method}_random.safetensors")
+    demo, ctx = create(folder, root / "runs", viser_port=free_port())
+    port = free_port()
+    launch(demo, ctx, "127.0.0.1", port)
+    yield f"http://127.0.0.1:{port}/", ctx
+    shutdown(demo, ctx)
+
+
+def _checked(page, elem_id: str) -> str:
+    """The label of the checked option of a Gradio radio group."""
+    return page.evaluate(f"""() => {{ const i = document.querySelector('#{elem_id} input:checked');
+        return i ? i.closest('label').innerText.trim() : null; }}""")
+
+
+def test_tour_walks_every_step_and_opens_each_instrument(tour_server):
+    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright Python package is missing")
+    from app import tour
+
+    url, ctx = tour_server
+    tabs = {"rollout": "Live rollout", "latents": "Latents", "probes": "Probes", "curves": "Learning curves"}
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1300, "height": 2200})
+            tick = time.time()
+            page.goto(url)
+            page.wait_for_selector("#tour-question")  # the tour is the first tab, shown on arrival
+            ready = time.time() - tick
+            assert ready < 10, f"the page took {ready:.1f} s to be ready"
+            assert page.get_by_role("tab", name="Tour").get_attribute("aria-selected") == "true"
+            for step in tour.STEPS:
+                title = tour.TITLES[step.key]
+                if _checked(page, "tour-step") != title:
+                    page.click(f"#tour-step label:has-text('{title}')")
+                page.wait_for_function(f"""() => document.querySelector('#tour-question')?.innerText
+                    .includes({step.title!r})""", timeout=30_000)
+                page.wait_for_function("""() => document.querySelector('#tour-verdict')?.innerText
+                    .includes('Measured')""", timeout=180_000)
+                verdict = page.inner_text("#tour-verdict")
+                for prefix in step.claims:
+                    assert prefix in verdict, f"step {step.key}: claim {prefix} missing from the verdict"
+                if step.key == "c":  # probe reconstructions: an image
+                    page.wait_for_selector("#tour-image img", timeout=180_000)
+                else:
+                    page.wait_for_selector("#tour-plot .js-plotly-plot", timeout=60_000)
+                assert "⚠️" not in page.inner_text("#tour-caption"), f"step {step.key}: no figure"
+
+                # the button opens the instrument tab with the step's settings
+                settings = ctx_settings(ctx, step.key)
+                page.click("#tour-open")
+                tab = page.get_by_role("tab", name=tabs[step.tab])
+                page.wait_for_function("""(name) => [...document.querySelectorAll('[role=tab]')].some(
+                    t => t.innerText.trim() === name && t.getAttribute('aria-selected') === 'true')""",
+                                       arg=tabs[step.tab], timeout=30_000)
+                assert tab.get_attribute("aria-selected") == "true"
+                for key, value in settings.items():
+                    if key.endswith(("-background", "-split", "-color")):
+                        page.wait_for_function(f"""(v) => {{ const i = document.querySelector('#{key} input:checked');
+                            return i && i.closest('label').innerText.trim() === v; }}""", arg=value, timeout=30_000)
+                    elif key.endswith(("-seed", "-steps")):
+                        page.wait_for_function(f"""(v) => document.querySelector('#{key} input')?.value == v""",
+                                               arg=value, timeout=30_000)
+                    else:  # checkpoints: the dropdown shows each chosen checkpoint's label
+                        wanted = value if isinstance(value, list) else [value]
+                        names = [i.name for i in ctx.catalog.checkpoints() if i.path in wanted]
+                        assert names, f"step {step.key}: {key} names no listed checkpoint"
+                        for name in names:
+                            page.wait_for_function(f"""(n) => document.querySelector('#{key}')?.innerText
+                                .includes(n) || [...document.querySelectorAll('#{key} input')].some(
+                                i => i.value.includes(n))""", arg=name, timeout=30_000)
+                if step.tab == "curves":  # opening the tab draws the curves and the theory figure
+                    page.wait_for_selector("#curves-plot .js-plotly-plot", timeout=60_000)
+                    page.wait_for_selector("#theory-plot .js-plotly-plot", timeout=60_000)
+                page.get_by_role("tab", name="Tour").click()
+                page.wait_for_selector("#tour-question")
+            # next / previous move through the steps
+            page.click("#tour-prev")
+            page.wait_for_function(f"""() => document.querySelector('#tour-question')?.innerText
+                .includes({tour.STEPS[-2].title!r})""", timeout=30_000)
+        finally:
+            browser.close()
+
+
+def ctx_settings(ctx, key: str) -> dict:
+    """What the step's button should set (the handler the page calls), without the tab."""
+    from app import handlers as h
+
+    values = dict(h.tour_settings(ctx, key))
+    values.pop("tab")
+    return values

@@ -210,3 +210,49 @@ def test_returns_figure_marks_runs_not_trained_and_draws_seeds():
     bars = fig.data[0]
     assert list(bars.x) == ["TPC", "SPC (not trained)"] and bars.y[0] == pytest.approx(110.0)
     assert bars.error_y.array[0] == pytest.approx(10.0) and list(fig.data[1].y) == [100.0, 120.0]
+
+
+# ---------------------------------------------------------------------------------------- through the API
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, debug_checkpoints, free_port):
+    """A live app on debug TPC and Dreamer, a TPC relabelled as another task, and one with no evaluation."""
+    from app.__main__ import create, launch, shutdown
+
+    root = tmp_path_factory.mktemp("tour-api")
+    folder = root / "checkpoints"
+    made = debug_checkpoints(folder, ("tpc", "dreamer"))
+    recard(made["tpc"], folder / "debug_tpc_cheetah.safetensors", task="cheetah_run")
+    recard(made["tpc"], folder / "debug_tpc_noeval.safetensors", eval=[])
+    demo, app_ctx = create(folder, root / "runs", viser_port=free_port())
+    port = free_port()
+    launch(demo, app_ctx, "127.0.0.1", port)
+    yield f"http://127.0.0.1:{port}/", folder
+    shutdown(demo, app_ctx)
+
+
+def test_curves_theory_and_tour_through_gradio_client(server):
+    from gradio_client import Client
+
+    url, folder = server
+    client = Client(url, verbose=False)
+    names = set(client.view_api(return_format="dict", print_info=False)["named_endpoints"])
+    assert {"/curves", "/theory", "/tour_step", "/tour_open"} <= names
+    tpc, dreamer = str(folder / "debug_tpc.safetensors"), str(folder / "debug_dreamer.safetensors")
+    plot, status = client.predict([tpc, dreamer], api_name="/curves")
+    assert plot["type"] == "plotly" and "Dreamer as published" in status and "| tpc · bg none" in status
+    _, status = client.predict([tpc, str(folder / "debug_tpc_cheetah.safetensors")], api_name="/curves")
+    assert status.startswith("⚠️ the selected checkpoints are of 2 tasks")
+    _, status = client.predict([str(folder / "debug_tpc_noeval.safetensors")], api_name="/curves")
+    assert status.startswith("⚠️ none of the selected checkpoints recorded an evaluation")
+    plot, status = client.predict([tpc, str(folder / "debug_tpc_noeval.safetensors")], api_name="/curves")
+    assert plot["type"] == "plotly" and "No evaluation recorded (left out): debug_tpc_noeval" in status
+    plot, status = client.predict([tpc], api_name="/theory")
+    assert plot["type"] == "plotly" and "of its bound log K" in status
+    _, status = client.predict([dreamer], api_name="/theory")
+    assert status.startswith("⚠️ nothing to draw") and "no InfoNCE term" in status
+    _, status = client.predict(["/etc/passwd"], api_name="/theory")
+    assert "unknown checkpoint" in status
+    plot, image, caption, verdict, status = client.predict("a", api_name="/tour_step")
+    assert status == "" and verdict.startswith("**Measured verdict**") and plot["type"] == "plotly"
+    *_, status = client.predict("nope", api_name="/tour_step")
+    assert status.startswith("⚠️ tour step must be one of")

@@ -171,14 +171,16 @@ def theory(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, str]:
     no_term = [n for n, c in cards.items() if c.objective != "tpc"]
     no_history = [n for n, c in cards.items() if c.objective == "tpc" and not (c.history or {}).get("term/tpc")]
     drawn = {n: c for n, c in cards.items() if n not in no_term and n not in no_history}
-    if not drawn:
+    if not drawn:  # not an error: most shipped cards predate the history; say why, with an empty figure
         parts = []
         if no_term:
             parts.append(f"{', '.join(no_term)}: no InfoNCE term (Dreamer and CVRL learn by reconstruction)")
         if no_history:
             parts.append(f"{', '.join(no_history)}: no training history in the card (trained before runs kept "
                          "it; re-export from its run folder with scripts/export_checkpoint.py, or retrain)")
-        raise AppError("nothing to draw: " + "; ".join(parts))
+        fig = go.Figure().add_annotation(text="no InfoNCE history among the selected checkpoints", showarrow=False,
+                                         x=0.5, y=0.5, xref="paper", yref="paper")
+        return _style(fig, 300), "Nothing to draw: " + "; ".join(parts) + "."
     fig = make_subplots(rows=1, cols=2, subplot_titles=("temporal InfoNCE (term/tpc) vs log K",
                                                         "static InfoNCE (term/spc) vs log K"))
     palette = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"]

@@ -142,8 +142,7 @@ def verdict_markdown(rows: Sequence[tuple[str, str, str]], prefixes: Sequence[st
     picked = [r for r in rows if r[0].startswith(tuple(prefixes))]
     if not picked:
         return ""
-    icon = {"holds": "✅", "does not hold": "❌"}
-    lines = [f"- {icon.get(v, '➖')} **{v}** · {c}: {t}" for c, t, v in picked]
+    lines = [f"- **{v}** · {c}: {t}" for c, t, v in picked]
     return ("**Measured verdict** (`python scripts/claims.py`; final policies' returns, mean ± std over seeds, n "
             "seeds):\n" + "\n".join(lines))
 
@@ -212,11 +211,14 @@ class Shown:
 
 
 def _figure_a(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> Shown:
-    runs = data["returns"]["main"]
-    bars = [(m.upper(), "standard background", runs.get((m, "none"))) for m in ("tpc", "spc", "dreamer")]
+    r = data["returns"]
+    bars = [(label, series, r[key].get((m, "none"))) for key, series in
+            (("main", "the paper's InfoNCE candidates (eq. 4)"), ("batch", "candidates from the batch (cpu preset)"))
+            for m, label in (("tpc", "TPC"), ("spc", "SPC"), ("dreamer", "Dreamer"))]
     return Shown(returns_figure(bars, "standard background: final return per method",
                                 (RANDOM_RETURN, f"random actions ~{RANDOM_RETURN:g}")), None,
-                 "Bars: mean over seeds; circles: each seed.", "")
+                 "Bars: mean over seeds, whiskers: std; circles: each seed. Dreamer has no InfoNCE term: the same "
+                 "runs in both series.", "")
 
 
 def _figure_b(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> Shown:

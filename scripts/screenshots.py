@@ -59,6 +59,12 @@ def shoot(url: str, out: Path) -> list[Path]:
                                timeout=120_000)
         page.wait_for_selector("#tour-plot .js-plotly-plot", timeout=60_000)
         save("0_tour")
+        page.click("#tour-step label:has-text('Theory')")
+        page.wait_for_function("() => document.querySelector('#tour-verdict')?.innerText.includes('InfoNCE term')",
+                               timeout=120_000)
+        page.wait_for_selector("#tour-plot .js-plotly-plot", timeout=60_000)
+        time.sleep(1)
+        save("0_tour_theory")
         page.get_by_role("tab", name="Live rollout").click()
         page.wait_for_selector("#rollout-run")
         page.click("#rollout-background label:has-text('video')")

@@ -160,11 +160,10 @@ def test_tour_walks_every_step_and_opens_each_instrument(tour_server):
                     page.click(f"#tour-step label:has-text('{title}')")
                 page.wait_for_function(f"""() => document.querySelector('#tour-question')?.innerText
                     .includes({step.title!r})""", timeout=30_000)
-                page.wait_for_function("""() => document.querySelector('#tour-verdict')?.innerText
-                    .includes('Measured')""", timeout=180_000)
-                verdict = page.inner_text("#tour-verdict")
-                for prefix in step.claims:
-                    assert prefix in verdict, f"step {step.key}: claim {prefix} missing from the verdict"
+                marks = list(step.claims) or ["InfoNCE term"]  # the theory step's verdict names its term
+                page.wait_for_function("""(marks) => { const v = document.querySelector('#tour-verdict')?.innerText;
+                    return v && v.includes('Measured') && marks.every(m => v.includes(m)); }""", arg=marks,
+                                       timeout=180_000)
                 if step.key == "c":  # probe reconstructions: an image
                     page.wait_for_selector("#tour-image img", timeout=180_000)
                 else:

@@ -143,7 +143,7 @@ def test_theory_draws_each_term_against_log_k(ctx, folder):
     assert "debug_tpc tpc" in names and "log K (debug_tpc)" in names
     assert "Left out (no InfoNCE history): debug_dreamer" in status and "of its bound log K" in status
     _, status = quiet(h.theory, ctx, [path(ctx, "debug_dreamer")])
-    assert status.startswith("⚠️ nothing to draw") and "no InfoNCE term" in status
+    assert status.startswith("Nothing to draw") and "no InfoNCE term" in status
     old = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_old.safetensors", history=None)
     try:
         _, status = quiet(h.theory, ctx, [path(ctx, "other/debug_tpc_old")])
@@ -249,10 +249,11 @@ def test_curves_theory_and_tour_through_gradio_client(server):
     plot, status = client.predict([tpc], api_name="/theory")
     assert plot["type"] == "plotly" and "of its bound log K" in status
     _, status = client.predict([dreamer], api_name="/theory")
-    assert status.startswith("⚠️ nothing to draw") and "no InfoNCE term" in status
+    assert status.startswith("Nothing to draw") and "no InfoNCE term" in status
     _, status = client.predict(["/etc/passwd"], api_name="/theory")
     assert "unknown checkpoint" in status
     plot, image, caption, verdict, status = client.predict("a", api_name="/tour_step")
-    assert status == "" and verdict.startswith("**Measured verdict**") and plot["type"] == "plotly"
-    *_, status = client.predict("nope", api_name="/tour_step")
-    assert status.startswith("⚠️ tour step must be one of")
+    assert status == "" and verdict.startswith("**Measured verdict**")
+    assert plot["visible"] and plot["value"]["type"] == "plotly" and not image["visible"]  # updates: shown, hidden
+    with pytest.raises(Exception, match="not in the list of choices"):  # gradio's own check of the radio
+        client.predict("nope", api_name="/tour_step")

@@ -21,11 +21,9 @@ from app.catalog import AppError, Catalog, CheckpointInfo
 from app.figures import METHOD_COLORS, _style
 from tpc_core.card import TrainingCard
 from tpc_core.config import setting
-from tpc_core.results.curves import published_dreamer
+from tpc_core.results.curves import NOT_SETTING, published_dreamer
 
 MAX_CURVES = 8  # checkpoints per request
-#: Config fields that do not change a run's setting: two cards that differ only in these are seeds of one.
-NOT_SETTING = ("steps", "device", "threads", "precision", "seed")
 
 
 @dataclass

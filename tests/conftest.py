@@ -49,39 +49,32 @@ def fake_batch() -> Callable[..., dict[str, torch.Tensor]]:
     return _fake_batch
 
 
-@pytest.fixture(scope="session")
-def _debug_runs(tmp_path_factory) -> dict[str, Path]:
+def _train_debug_runs(root: Path, **env) -> dict[str, Path]:
+    """Debug-preset runs of every DEBUG_METHODS method in ``root`` (``env`` set on the preset's), one thread each."""
     from tpc_core.config import make_config
     from tpc_core.train import CHECKPOINT, train
 
-    root = tmp_path_factory.mktemp("debug-runs")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         for method in DEBUG_METHODS:
-            train(make_config("debug", method), root / method, progress=False, tensorboard=False)
+            cfg = make_config("debug", method, **({"env": env} if env else {}))
+            train(cfg, root / method, progress=False, tensorboard=False)
     finally:
         torch.set_num_threads(threads)
     return {m: root / m / CHECKPOINT for m in DEBUG_METHODS}
+
+
+@pytest.fixture(scope="session")
+def _debug_runs(tmp_path_factory) -> dict[str, Path]:
+    return _train_debug_runs(tmp_path_factory.mktemp("debug-runs"))
 
 
 @pytest.fixture(scope="session")
 def debug_random_checkpoints(tmp_path_factory) -> dict[str, Path]:
     """Debug-preset runs of TPC, SPC and Dreamer trained online under the random background (seconds each), for
     the views that look for random-background models (the probes, the tour)."""
-    from tpc_core.config import make_config
-    from tpc_core.train import CHECKPOINT, train
-
-    root = tmp_path_factory.mktemp("debug-random-runs")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        for method in DEBUG_METHODS:
-            cfg = make_config("debug", method, env={"background": "random"})
-            train(cfg, root / method, progress=False, tensorboard=False)
-    finally:
-        torch.set_num_threads(threads)
-    return {m: root / m / CHECKPOINT for m in DEBUG_METHODS}
+    return _train_debug_runs(tmp_path_factory.mktemp("debug-random-runs"), background="random")
 
 
 @pytest.fixture(scope="session")

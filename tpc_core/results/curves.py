@@ -24,6 +24,9 @@ from ..config import setting
 from .blocks import rewrite_block
 
 ROOT = Path(__file__).resolve().parents[2]
+#: Config fields that do not change a run's setting: runs that differ only in these are seeds of one setting
+#: (precision is the machine's speed choice, tpc_core.precision; not part of the algorithm).
+NOT_SETTING = ("steps", "device", "threads", "precision", "seed")
 #: Dreamer's published evaluation returns (danijar/dreamer ``scores/dreamer.json``, 5 seeds per task, MIT
 #: licence; see ``assets/published/README.md``).
 PUBLISHED_DREAMER = ROOT / "assets" / "published" / "dreamer_v1_scores.json"
@@ -68,7 +71,7 @@ def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict
 def one_setting(cards: dict[str, dict]) -> bool:
     """Whether the runs differ only in their seed (cards without a config, e.g. hand-made ones, count as one
     setting), so that a mean over them is a mean over seeds."""
-    settings = [setting(c["config"], ("steps", "device", "threads", "seed")) if "config" in c else None
+    settings = [setting(c["config"], NOT_SETTING) if "config" in c else None
                 for c in cards.values()]
     return all(s == settings[0] for s in settings)
 

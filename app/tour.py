@@ -332,7 +332,8 @@ def show(catalog: Catalog, data: TourData, key: Any, probes: Callable[[list[str]
 # ------------------------------------------------------------------------------------------- the button
 def settings(catalog: Catalog, key: Any) -> dict[str, Any]:
     """The instrument tab a step opens and the values of its controls that reproduce the step's figure:
-    ``{"tab": id, <control>: value, ...}`` with controls named ``<tab>-<field>`` as the page's elem_ids."""
+    ``{"tab": id, <control>: value, ...}`` with controls named ``<tab>-<field>`` as the page's elem_ids, and a
+    ``"note"`` where what it opens is a stand-in (e.g. no online random-background agent trained yet)."""
     step = step_of(key)
     infos = catalog.checkpoints()
     if not infos:
@@ -364,6 +365,11 @@ def settings(catalog: Catalog, key: Any) -> dict[str, Any]:
         if pick is None:
             raise AppError("no TPC checkpoint is listed")
         out.update({"rollout-checkpoint": pick.path, "rollout-background": "random", "rollout-split": "test"})
+        if pick.world_model_only or pick.background != "random":
+            out["note"] = (f"No TPC agent trained online under the random background is listed yet: this opens "
+                           f"`{pick.name}`, " + ("a world model trained on given episodes, whose actor never "
+                                                 "trained." if pick.world_model_only else "trained on another "
+                                                 "background."))
     else:
         paths = theory_paths(infos, catalog)
         if not paths:

@@ -252,9 +252,9 @@ def build(ctx: AppContext) -> gr.Blocks:
                 values = h.tour_settings(ctx, key)
             except AppError as e:
                 return (gr.skip(),) * (1 + len(controls)) + (h.warn(str(e)),)
-            tab = values.pop("tab")
+            tab, note = values.pop("tab"), values.pop("note", "")
             return (gr.Tabs(selected=tab), *[values.get(k, gr.skip()) for k in controls],
-                    f"Opened the **{tab}** tab with this step's settings; its button runs it.")
+                    f"Opened the **{tab}** tab with this step's settings. {note}".strip())
 
         tour_outputs = [g_plot, g_image, g_caption, g_verdict, g_status]
         g_step.change(tour_text, [g_step], [g_question, g_open], api_visibility="private")

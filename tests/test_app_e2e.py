@@ -212,4 +212,5 @@ def ctx_settings(ctx, key: str) -> dict:
 
     values = dict(h.tour_settings(ctx, key))
     values.pop("tab")
+    values.pop("note", None)
     return values

@@ -165,7 +165,7 @@ def test_every_tour_step_has_a_figure_a_verdict_and_settings(ctx):
         if step.claims:
             assert all(f"· {p}" in verdict for p in step.claims)
         values = h.tour_settings(ctx, step.key)
-        assert values.pop("tab") == step.tab
+        assert values.pop("tab") == step.tab and "note" not in values  # online random-background runs listed
         for key, value in values.items():
             assert key.split("-")[0] == step.tab or (step.tab == "curves" and key.startswith("curves"))
             for p in (value if isinstance(value, list) else [value]):
@@ -257,3 +257,13 @@ def test_curves_theory_and_tour_through_gradio_client(server):
     assert plot["visible"] and plot["value"]["type"] == "plotly" and not image["visible"]  # updates: shown, hidden
     with pytest.raises(Exception, match="not in the list of choices"):  # gradio's own check of the radio
         client.predict("nope", api_name="/tour_step")
+
+
+def test_the_rollout_of_step_e_says_when_it_is_a_stand_in(folder, tmp_path):
+    """Without an online random-background TPC, step (e) opens a stand-in and says what it is."""
+    only = tmp_path / "checkpoints"
+    only.mkdir()
+    shutil.copy2(folder / "debug_tpc.safetensors", only / "debug_tpc.safetensors")
+    values = tour.settings(Catalog(only), "e")
+    assert values["rollout-checkpoint"].endswith("debug_tpc.safetensors")
+    assert "No TPC agent trained online under the random background" in values["note"]

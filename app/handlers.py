@@ -377,13 +377,6 @@ def default_curves(infos: list[CheckpointInfo]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------- 0. tour
-def tour_question(key: Any) -> str:
-    try:
-        return tour.question_markdown(tour.step_of(key))
-    except AppError as e:
-        return warn(str(e))
-
-
 @friendly(5, status_index=4)
 def tour_step(ctx: AppContext, key: Any, progress: Any = None) -> tuple[Any, Any, str, str, str]:
     """One step of the tour: (plot, image, caption, verdict, status), the plot or the image shown."""

@@ -33,6 +33,11 @@ def check_choice(value: Any, choices: Iterable[str], what: str) -> str:
     return value
 
 
+def as_list(paths: Any) -> list[Any]:
+    """A visitor's checkpoint selection as a list: one value (a single-choice dropdown) becomes a list of one."""
+    return list(paths) if isinstance(paths, list | tuple) else [paths]
+
+
 def check_int(value: Any, lo: int, hi: int, what: str) -> int:
     """``value`` as an int in ``[lo, hi]`` (floats with an integral value are accepted)."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \

@@ -21,7 +21,7 @@ import gradio as gr
 import numpy as np
 
 from app import curves, figures, tour, video
-from app.catalog import AppError, Catalog, CheckpointInfo, check_choice, check_int
+from app.catalog import AppError, Catalog, CheckpointInfo, as_list, check_choice, check_int
 from app.jobs import TrainJobs
 from app.session import MAX_STEPS, Session
 from app.viewer3d import COLOR_MODES, LatentViewer
@@ -216,7 +216,7 @@ def imagine(ctx: AppContext, paths: Any, background: Any, split: Any, seed: Any,
             horizon: Any, progress: Any = None) -> tuple[Any, Any, str]:
     """Rows: real, then one block per checkpoint (imagined through its probe, Dreamer's also through its own
     decoder, and the probe row's error); a figure of latent and reward errors; a status line."""
-    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    infos = ctx.catalog.infos(as_list(paths))
     n = _steps(ctx, infos[0].path, steps)
     runs = ctx.session.imagination([i.path for i in infos], background, split, seed, n, start, horizon,
                                    reporter(progress))
@@ -252,7 +252,7 @@ def latents(ctx: AppContext, token: Any, paths: Any, background: Any, split: Any
             color: Any, progress: Any = None) -> tuple[Any, str]:
     """2D PCA figure, the 3D scene pushed to this session's Viser clients, and the shift per method."""
     color = check_choice(color, COLOR_MODES, "colour")
-    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    infos = ctx.catalog.infos(as_list(paths))
     n = _steps(ctx, infos[0].path, steps)
     study = ctx.session.latents([i.path for i in infos], background, split, seed, n, reporter(progress))
     if ctx.viewer is not None and isinstance(token, str) and token:
@@ -270,7 +270,7 @@ def latents(ctx: AppContext, token: Any, paths: Any, background: Any, split: Any
 def probes(ctx: AppContext, paths: Any, background: Any, seed: Any, steps: Any, progress: Any = None
            ) -> tuple[Any, str]:
     """Ground truth and each method's probe reconstruction of a held-out episode, with region errors."""
-    infos = ctx.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+    infos = ctx.catalog.infos(as_list(paths))
     n = _steps(ctx, infos[0].path, steps)
     study = ctx.session.probes([i.path for i in infos], background, seed, n, reporter(progress))
     picture = video.grid([study.truth, *[r.recon for r in study.rows]], factor=2)
@@ -346,21 +346,17 @@ def poll_training(ctx: AppContext, state: Any) -> tuple:
 
 
 # ---------------------------------------------------------------------------------------- 6. learning curves
-def _paths(paths: Any) -> list[Any]:
-    return list(paths) if isinstance(paths, list | tuple) else [paths]
-
-
 @friendly(2)
 def learning_curves(ctx: AppContext, paths: Any) -> tuple[Any, str]:
     """Evaluation return against env steps of the selected checkpoints (mean and spread over seeds of one
     setting), beside Dreamer's published curve on the task."""
-    return curves.learning_curves(ctx.catalog, _paths(paths))
+    return curves.learning_curves(ctx.catalog, as_list(paths))
 
 
 @friendly(2)
 def theory(ctx: AppContext, paths: Any) -> tuple[Any, str]:
     """The TPC family's InfoNCE terms over training against their log K bounds."""
-    return curves.theory(ctx.catalog, _paths(paths))
+    return curves.theory(ctx.catalog, as_list(paths))
 
 
 def default_curves(infos: list[CheckpointInfo]) -> list[str]:

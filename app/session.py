@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from app import analysis_api as api
-from app.catalog import AppError, Catalog, CheckpointInfo, check_choice, check_int
+from app.catalog import AppError, Catalog, CheckpointInfo, as_list, check_choice, check_int
 
 MAX_STEPS = 500  # agent steps of one rollout (a whole cartpole episode at action repeat 2)
 MAX_HORIZON = 50
@@ -286,7 +286,7 @@ class Session:
         """Open loop from ``start`` for up to 3 checkpoints of one task on the same episode (driven by the first
         checkpoint's policy): real vs imagined frames through each probe (and Dreamer's own decoder), latent
         and reward errors; one :class:`~app.analysis_api.Imagination` per checkpoint."""
-        infos = self.catalog.infos(paths if isinstance(paths, list | tuple) else [paths])
+        infos = self.catalog.infos(as_list(paths))
         driver, background, split, seed, steps = self.check_rollout_args(infos[0].path, background, split, seed,
                                                                           steps)
         _same_task(infos)

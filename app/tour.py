@@ -120,19 +120,11 @@ class TourData:
             if key != self._key:
                 folder = self.catalog.checkpoint_dir
                 results = load_results(self.evaluation)
-                fr = claims_mod.final_returns
-                corpus = dict(clips="natural", negatives="batch")
-                self._value = {
-                    "rows": claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality),
-                    "returns": {
-                        "main": fr(folder, results),
-                        "batch": fr(folder, results, negatives="batch"),
-                        "paper_video": fr(folder, results, reward_scale=claims_mod.PAPER_VIDEO_REWARD),
-                        "corpus": fr(folder, results, **corpus),
-                        "corpus_r1000": fr(folder, results, reward_scale=claims_mod.PAPER_VIDEO_REWARD, **corpus),
-                        # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
-                        "ablations": fr(folder / "ablations", results, negatives="batch"),
-                    }}
+                returns = claims_mod.returns_by_setting(folder, results)
+                rows = claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality, returns)
+                # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
+                returns["ablations"] = claims_mod.final_returns(folder / "ablations", results, negatives="batch")
+                self._value = {"rows": rows, "returns": returns}
                 self._key = key
             return self._value
 

@@ -164,35 +164,55 @@ def online_probe_claim(quality: Path) -> tuple[str, str]:
     return text, "holds" if fg_below_bg("tpc") and not fg_below_bg("dreamer") else "does not hold"
 
 
+#: The clip set and InfoNCE candidates of the runs on the source-disjoint corpus (``sweeps/video_natural.toml``,
+#: ``sweeps/random_online.toml``).
+CORPUS = {"clips": "natural", "negatives": "batch"}
+#: Each setting the claims compare, as the keyword arguments of :func:`final_returns`.
+SETTINGS: dict[str, dict] = {
+    "main": {},
+    "batch": {"negatives": "batch"},
+    "paper_video": {"reward_scale": PAPER_VIDEO_REWARD},
+    "corpus": CORPUS,
+    "corpus_r1000": {"reward_scale": PAPER_VIDEO_REWARD, **CORPUS},
+    "corpus_r1000_test": {"reward_scale": PAPER_VIDEO_REWARD, "split": "test", **CORPUS},
+    "corpus_r1000_train": {"reward_scale": PAPER_VIDEO_REWARD, "split": "train", **CORPUS},
+}
+
+
+def returns_by_setting(folder: Path, results: dict[str, dict] | None = None
+                       ) -> dict[str, dict[tuple[str, str], list[tuple[float, int]]]]:
+    """:func:`final_returns` of ``folder`` for each of :data:`SETTINGS`: what :func:`claims` reads (and the
+    app's tour draws), collected once."""
+    return {name: final_returns(folder, results, **kw) for name, kw in SETTINGS.items()}
+
+
 def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None,
-           quality: Path = PROBE_QUALITY) -> list[tuple[str, str, str]]:
-    """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing)."""
-    runs = final_returns(folder, results)
-    batch = final_returns(folder, results, negatives="batch")
+           quality: Path = PROBE_QUALITY, returns: dict[str, dict] | None = None) -> list[tuple[str, str, str]]:
+    """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing).
+    ``returns``: :func:`returns_by_setting` of ``folder`` where the caller has it already."""
+    returns = returns_by_setting(folder, results) if returns is None else returns
+    runs, batch = returns["main"], returns["batch"]
     learned = (1 + MARGIN) * random_return
     rows = []
     for label, source in (("(a) standard: TPC within 20% of Dreamer", runs), (f"(a) {BATCH_ROW}", batch)):
         text, r = _ratio_claim(source, "none", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
-    paper_tpc = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD).get(("tpc", "video"))
+    paper_tpc = returns["paper_video"].get(("tpc", "video"))
     for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
                        (f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward "
                         "weight 1)", paper_tpc)):
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
     # (b) on the source-disjoint corpus, TPC at the paper's lambda4 against Dreamer at 1 and at 1000
-    corpus = dict(clips="natural", negatives="batch")
-    tpc_c = final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD, **corpus).get(("tpc", "video"))
+    tpc_c = returns["corpus_r1000"].get(("tpc", "video"))
     for label, dreamer in (("(b) corpus (source-disjoint test clips): TPC (lambda4 = 1000) above Dreamer by >= 20%",
-                            final_returns(folder, results, **corpus).get(("dreamer", "video"))),
+                            returns["corpus"].get(("dreamer", "video"))),
                            ("(b) corpus: the same against Dreamer with its reward weight raised to 1000",
-                            final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD,
-                                          **corpus).get(("dreamer", "video")))):
+                            returns["corpus_r1000"].get(("dreamer", "video")))):
         text, r = _ratio_claim({("tpc", "video"): tpc_c or [], ("dreamer", "video"): dreamer or []}, "video",
                                "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
-    split_runs = {s: final_returns(folder, results, reward_scale=PAPER_VIDEO_REWARD, split=s,
-                                   **corpus).get(("tpc", "video")) for s in ("test", "train")}
+    split_runs = {s: returns[f"corpus_r1000_{s}"].get(("tpc", "video")) for s in ("test", "train")}
     text, r = _ratio_claim({("test", "video"): split_runs["test"] or [], ("train", "video"): split_runs["train"] or []},
                            "video", "test", "train")
     rows.append((f"(b) corpus: TPC's test-split return >= {GENERALISES:.0%} of its train-split return",
@@ -209,7 +229,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
         verdict = ("n/a" if r is None else "n/a (TPC does not learn here)" if not learns
                    else "holds" if r <= 1 - MARGIN else "does not hold")
         rows.append((label, text, verdict))
-    online = final_returns(folder, results, **corpus)
+    online = returns["corpus"]
     methods = ("tpc", "spc", "dreamer")
     text = "; ".join(f"{m} {_stat(online.get((m, 'random')))}" for m in methods)
     missing = [m for m in methods if not online.get((m, "random"))]

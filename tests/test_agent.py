@@ -206,3 +206,39 @@ def test_infonce_terms_are_logged_beside_their_log_k_bound(negatives, fake_batch
         assert metrics[f"bound/{term}"] == pytest.approx(math.log(k))
         assert metrics[f"term/{term}"] <= metrics[f"bound/{term}"] + 1e-6
     assert nce_bounds(make_config("debug", "dreamer").objective, t, b) == {}
+
+
+def test_mode_from_samples_is_the_likeliest_draw_and_differs_from_tanh_mean_at_a_wide_std():
+    """behavior.mode = samples (the authors' and Dreamer's mode): the draw of highest squashed density. At the
+    initial std of 5 that density peaks near +-1, so it lies far from tanh(mean), the median."""
+    from tpc_core.nets import Actor
+
+    torch.manual_seed(0)
+    actor = Actor(6, 2, 16, 2, init_std=5.0)
+    feat = torch.randn(8, 6)
+    tanh_mode = actor.mode(feat, "tanh")
+    torch.manual_seed(1)
+    sampled = actor.mode(feat, "samples", samples=200)
+    assert sampled.shape == tanh_mode.shape == (8, 2) and sampled.abs().max() <= 1
+    # no other of the same 200 draws is likelier
+    torch.manual_seed(1)
+    dist = actor(feat)
+    draws = dist.sample((200,))
+    lp = dist.log_prob(draws)
+    same = (draws == sampled).all(-1)  # (200, 8): which draws the chosen action is
+    assert same.any(0).all()
+    chosen = torch.where(same, lp, torch.full_like(lp, -math.inf)).max(0).values
+    torch.testing.assert_close(chosen, lp.max(0).values)
+    assert (sampled.abs() > 0.9).all() and (tanh_mode.abs() < 0.9).all()
+    with pytest.raises(ValueError, match="tanh or samples"):
+        actor.mode(feat, "median")
+
+
+def test_behavior_mode_is_validated_and_the_paper_preset_uses_samples():
+    assert make_config("cpu", "tpc").behavior.mode == "tanh"
+    assert make_config("paper", "tpc").behavior.mode == "samples"
+    with pytest.raises(ValueError, match="behavior.mode must be one of tanh, samples"):
+        make_config("debug", "tpc", behavior={"mode": "median"})
+    agent = Agent(make_config("debug", "tpc", behavior={"mode": "samples"}), 2, device="cpu")
+    action, _, _ = agent.act(torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8))
+    assert action.shape == (3, 2) and action.abs().max() <= 1

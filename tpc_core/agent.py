@@ -275,7 +275,8 @@ class Agent(nn.Module):
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor] | None = None, explore: bool = False
             ) -> tuple[torch.Tensor, tuple[Latent, torch.Tensor], Latent]:
-        """Mode action (paper: "the predicted mode action"), plus N(0, expl_noise) noise when exploring;
+        """Mode action (paper: "the predicted mode action"; ``behavior.mode`` says how it is taken), plus
+        N(0, expl_noise) noise when exploring;
         with ``behavior.collect = "sample"`` exploring draws from the actor instead (authors' and Dreamer's code).
 
         Returns the action in [-1, 1] (N, A), the recurrent state for the next call, and the latent.
@@ -285,7 +286,7 @@ class Agent(nn.Module):
         if explore and self.cfg.behavior.collect == "sample":
             action = self.actor(latent.feat()).sample()
         else:
-            action = self.actor.mode(latent.feat())
+            action = self.actor.mode(latent.feat(), self.cfg.behavior.mode)
         if explore and self.cfg.behavior.expl_noise:
             action = (action + self.cfg.behavior.expl_noise * torch.randn_like(action)).clamp(-1, 1)
         return action, (latent, action), latent

@@ -80,7 +80,8 @@ class ObjectiveConfig:
     negatives: str = _f("step", "InfoNCE candidates of the tpc and spc terms: step (paper eq. 4: the other "
                                 "sequences at the same step, K = B) | batch (not in the paper: every sequence "
                                 "and step of the batch, K = B*T).")
-    warmup: int = _f(5, "Leading time steps of each sequence left out of the temporal terms.")
+    warmup: int = _f(5, "Leading time steps of each sequence left out of the temporal terms (authors' code: "
+                        "warm_up = 5; the paper's sums run from t = 2, i.e. 1).")
     free_nats: float = _f(3.0, "Free nats of the KL term (dreamer, cvrl).")
     center_norm: float = _f(0.0, "Authors' code only: coefficient of -||mean s||^2 (their value 0.01).")
     anneal_consistency: bool = _f(False, "Authors' code only: anneal lambda2 from 0.05 to its scale.")
@@ -98,6 +99,10 @@ class BehaviorConfig:
     discount_weight: bool = _f(False, "Dreamer code: weight actor/value losses by the cumulative discount.")
     expl_noise: float = _f(0.3, "Std of the Gaussian action noise while collecting.")
     collect: str = _f("mode", "Collecting action: mode (paper) | sample (authors' and Dreamer's code) + noise.")
+    mode: str = _f("tanh", "What the executed mode action is (paper: 'the predicted mode action'): tanh (tanh "
+                           "of the pre-squash mean: deterministic and cheap, the median of the squashed Normal, "
+                           "not its mode) | samples (the authors' and Dreamer's code: the likeliest of 100 "
+                           "samples, an approximation of the mode).")
     actor_entropy: float = _f(0.0, "Not in the paper (DreamerV2's actor entropy bonus): eta in "
                                    "-(V_lambda + eta * H[pi]), H estimated by -log pi(a) of the imagined action.")
 
@@ -170,9 +175,13 @@ _METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
 
 # ---------------------------------------------------------------------------------------------- presets
 def _paper() -> Config:
-    """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores)."""
+    """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores).
+
+    1M env steps, the length of the paper's curves and of the authors' config (the appendix's table says 2M);
+    the mode action approximated from samples, as the authors' code executes it."""
     # precision auto: fp32 on CUDA, as published
-    return Config(preset="paper", env=EnvConfig(clips="natural"), train=TrainConfig(precision="auto"))
+    return Config(preset="paper", env=EnvConfig(clips="natural"), behavior=BehaviorConfig(mode="samples"),
+                  train=TrainConfig(steps=1_000_000, precision="auto"))
 
 
 def _cpu() -> Config:
@@ -259,7 +268,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "env.clips": CLIP_SETS,
     "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
-    "behavior.collect": ("mode", "sample"), "train.precision": PRECISIONS,
+    "behavior.collect": ("mode", "sample"), "behavior.mode": ("tanh", "samples"), "train.precision": PRECISIONS,
 }
 #: Integer fields and their bounds (inclusive): sizes are positive and small enough that building the networks
 #: cannot take a machine's memory (a crafted checkpoint's config is checked before anything is allocated).

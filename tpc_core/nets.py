@@ -102,6 +102,9 @@ def mlp(inp: int, units: int, layers: int, out: int, act: type[nn.Module] = nn.E
     return nn.Sequential(*mods)
 
 
+MODE_SAMPLES = 100  # draws of behavior.mode = samples (the authors' and Dreamer's SampleDist)
+
+
 class Actor(nn.Module):
     """Dreamer's action model: tanh-squashed Normal, ``mean = s * tanh(x / s)``, softplus std (+1e-4)."""
 
@@ -138,6 +141,16 @@ class Actor(nn.Module):
         """:meth:`summarize` of the actor's output on ``feat``."""
         return self.summarize(*self.params(feat))
 
-    def mode(self, feat: torch.Tensor) -> torch.Tensor:
-        """Deterministic action tanh(mean) (Dreamer's code instead keeps the likeliest of 100 samples)."""
-        return torch.tanh(self.params(feat)[0])
+    def mode(self, feat: torch.Tensor, how: str = "tanh", samples: int = MODE_SAMPLES) -> torch.Tensor:
+        """The executed "mode" action (``behavior.mode``): ``tanh``, the deterministic tanh(mean) (the median of
+        the squashed Normal; at a wide std its density peaks near +-1 instead), or ``samples``, the likeliest of
+        ``samples`` draws under the squashed density, as the authors' and Dreamer's code approximate the mode."""
+        mean, std = self.params(feat)
+        if how == "tanh":
+            return torch.tanh(mean)
+        if how != "samples":
+            raise ValueError(f"mode must be tanh or samples; got {how!r}")
+        dist = self.dist(mean, std)
+        draws = dist.sample((samples,))  # (S, ..., A); the transform's cache keeps each draw's pre-image
+        best = dist.log_prob(draws).argmax(0)  # (...)
+        return draws.gather(0, best[None, ..., None].expand(1, *draws.shape[1:]))[0]

@@ -209,6 +209,16 @@ def test_a_bad_sweep_file_is_a_clear_error_naming_the_field_before_anything_runs
     assert not (tmp_path / "runs").exists()
 
 
+def test_threads_on_the_command_line_replace_the_files_for_every_run(tmp_path):
+    path = _sweep_file(tmp_path, GRID + '\n[[run]]\nname = "wide"\nmethod = "tpc"\nthreads = 3\n')
+    assert {r.name: r.threads for r in load_sweep(path).runs}["wide"] == 3
+    runs = load_sweep(path, threads=2).runs
+    assert len(runs) == 5 and all(r.threads == 2 and r.config.train.threads == 2 for r in runs)
+    assert all(" ".join(r.args).count("--train.threads 2") == 1 for r in runs)
+    with pytest.raises(SweepError, match="threads must be an integer from 1 to 256, got 0"):
+        load_sweep(path, threads=0)
+
+
 def test_the_cli_reports_a_bad_sweep_file_and_unknown_runs(tmp_path):
     path = _sweep_file(tmp_path, '[[run]]\nname = "a"\nmethod = "dremer"\n')
     res = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path)], capture_output=True, text=True,

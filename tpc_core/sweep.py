@@ -240,8 +240,9 @@ def _resolve_run(values: dict[str, Any], sweep: Sweep, threads: int, where: str,
     return RunSpec(name, cfg, args, out, f"{sweep.export_dir}/{name}.safetensors", run_threads, replay, after)
 
 
-def load_sweep(path: str | os.PathLike) -> Sweep:
-    """Parse and check a sweep file; :class:`SweepError` names the first problem (nothing has run)."""
+def load_sweep(path: str | os.PathLike, threads: int | None = None) -> Sweep:
+    """Parse and check a sweep file; :class:`SweepError` names the first problem (nothing has run).
+    ``threads`` replaces the file's threads of every run (``--threads``)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -258,7 +259,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         raise SweepError(f"{path}: unknown [sweep] fields {sorted(bad)}; valid: {sorted(SWEEP_KEYS)}")
     sweep = Sweep(path, head.get("name", path.stem), head.get("runs_dir", f"runs/{path.stem}"),
                   head.get("export_dir", f"checkpoints/{path.stem}"), head.get("results"))
-    threads = head.get("threads", 1)
+    file_threads = head.get("threads", 1)
     defaults = _flatten(data.get("defaults", {}))
     entries: list[tuple[str, dict[str, Any]]] = []
     for i, run in enumerate(data.get("run", [])):
@@ -281,7 +282,9 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     if dupes:
         raise SweepError(f"{path}: run names used twice: {', '.join(map(str, dupes))}")
     export_names = {str(n) for n in names}
-    sweep.runs = [_resolve_run(values, sweep, threads, where, export_names) for where, values in entries]
+    if threads is not None:
+        entries = [(f"--threads ({where})", {**values, "threads": threads}) for where, values in entries]
+    sweep.runs = [_resolve_run(values, sweep, file_threads, where, export_names) for where, values in entries]
     by_name = {r.name: r for r in sweep.runs}
     for r in sweep.runs:
         if r.replay is not None and r.replay.policy in by_name and by_name[r.replay.policy].replay is not None:
@@ -578,6 +581,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="+", metavar="NAME", help="Only these runs.")
     p.add_argument("--list", action="store_true", help="Print the runs, their commands and what is done; exit.")
     p.add_argument("--no-results", action="store_true", help="Do not regenerate the results at the end.")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="Torch threads (= Ray CPUs) of every run, instead of the file's: e.g. the last unfinished "
+                        "run of a sweep on all the cores. A resumed run takes the new value (results do not depend "
+                        "on it).")
     p.add_argument("--loopback", action="store_true",
                    help="Start the local Ray inside a network namespace with only the loopback (unshare -n): for "
                         "machines whose only reachable address is the loopback.")
@@ -590,7 +597,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        sweep = load_sweep(args.file)
+        sweep = load_sweep(args.file, args.threads)
     except SweepError as e:
         parser.error(str(e))
     names = {r.name for r in sweep.runs}

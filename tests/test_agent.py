@@ -131,14 +131,20 @@ def test_act_returns_bounded_actions_and_recurrent_state():
     obs = torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8)
     action, state, latent = agent.act(obs, explore=True)
     assert action.shape == (3, 2) and action.abs().max() <= 1
-    action2, _, _ = agent.act(obs, state, explore=False)
+    assert torch.equal(state[1], action) and state[0] is latent  # the next call's (latent, action)
+    assert latent.deter.shape == (3, agent.cfg.model.deter_dim)
+    action2, _, latent2 = agent.act(obs, state, explore=False)
     action3, _, _ = agent.act(obs, state, explore=False)
     torch.testing.assert_close(action2, action3)  # the mode policy is deterministic
+    _, _, fresh = agent.act(obs, explore=False)
+    assert not torch.equal(latent2.deter, fresh.deter)  # the recurrent state carries the past
 
 
 def test_actor_entropy_bonus_is_added_to_every_return_and_pulls_a_saturated_actor_back():
     returns, entropy = torch.randn(5, 7), torch.randn(5, 7)
-    assert torch.allclose(behavior.actor_loss(returns, None, entropy, 0.1), -(returns + 0.1 * entropy).sum(0).mean())
+    # 5 steps of return 1 and -log pi 2 at eta 0.1: each sequence's objective is 5 x 1.2
+    ones = torch.ones(5, 7)
+    torch.testing.assert_close(behavior.actor_loss(ones, None, 2 * ones, 0.1), torch.tensor(-6.0))
     assert torch.equal(behavior.actor_loss(returns, None, entropy, 0.0), behavior.actor_loss(returns))
     from tpc_core.nets import Actor
 

@@ -274,6 +274,13 @@ def test_probes_grid_and_region_errors(ctx):
     picture, status = quiet(h.probes, ctx, paths, "motion", 0, 0)
     assert picture.shape[0] == 4 * 2 * 64 + 3 * 2 * 2  # truth + 3 methods
     assert "foreground MSE" in status and all(f"| {m} |" in status for m in METHODS)
+    rows = {line.split("|")[1].strip(): [float(x) for x in line.split("|")[2:5]]
+            for line in status.splitlines() if any(line.startswith(f"| {m} |") for m in METHODS)}
+    assert set(rows) == set(METHODS)
+    for method, (fg, bg, frame) in rows.items():
+        assert 0 < fg < 1 and 0 < bg < 1, method
+        # the frame's error is the pixel-weighted mean of the two regions' errors, so it lies between them
+        assert min(fg, bg) - 1e-4 <= frame <= max(fg, bg) + 1e-4, (method, fg, bg, frame)
 
 
 def test_reward_weight_view(ctx):

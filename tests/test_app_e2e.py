@@ -202,6 +202,9 @@ def test_tour_walks_every_step_and_opens_each_instrument(tour_server):
             page.click("#tour-prev")
             page.wait_for_function(f"""() => document.querySelector('#tour-question')?.innerText
                 .includes({tour.STEPS[-2].title!r})""", timeout=30_000)
+            page.click("#tour-next")
+            page.wait_for_function(f"""() => document.querySelector('#tour-question')?.innerText
+                .includes({tour.STEPS[-1].title!r})""", timeout=30_000)
         finally:
             browser.close()
 

@@ -93,19 +93,33 @@ def test_tpc_terms_against_direct_computation():
     torch.testing.assert_close(terms["reward"], rew)
 
 
-def test_tpc_target_noise_is_fixed_std():
+def test_tpc_target_noise_is_fixed_std_on_the_code_in_both_infonce_terms(monkeypatch):
+    """With the noise draw fixed to +1, the targets of the tpc and spc terms are exactly code + target_noise,
+    scored against the prior and against the code (eq. 4 and the spc term by their loops)."""
     out = _case()
-    torch.manual_seed(0)
-    noisy = tpc(out, ObjectiveConfig(target_noise=0.2, warmup=0))["tpc"]
-    clean = tpc(out, ObjectiveConfig(target_noise=0.0, warmup=0))["tpc"]
-    assert not torch.isclose(noisy, clean)
+    s = out.states
+    monkeypatch.setattr(torch, "randn_like", torch.ones_like)
+    terms = tpc(out, ObjectiveConfig(target_noise=0.2, warmup=0))
+    torch.testing.assert_close(terms["tpc"], _direct_nce(s.code + 0.2, s.prior_mean, s.prior_std))
+    torch.testing.assert_close(terms["spc"], _direct_nce(s.code + 0.2, s.code, torch.full_like(s.code, 0.2)))
+    clean = tpc(out, ObjectiveConfig(target_noise=0.0, warmup=0))
+    torch.testing.assert_close(clean["tpc"], _direct_nce(s.code, s.prior_mean, s.prior_std))
 
 
 def test_center_norm_is_an_explicit_extra():
     out = _case()
     assert "center_norm" not in tpc(out, ObjectiveConfig())
-    terms = tpc(out, ObjectiveConfig(center_norm=0.01))
-    torch.testing.assert_close(terms["center_norm"], -(out.states.code.mean((0, 1)) ** 2).sum())
+    # codes whose mean over (t, i) is (3, 0, 0): the term is -||mean||^2 = -9
+    code = torch.zeros(T, B, D)
+    code[..., 0] = 3.0
+    code[..., 1] = torch.tensor([1.0, -1.0, 2.0, -2.0])  # zero mean over the batch
+    s = out.states
+    shifted = ModelOutput(Latent(s.deter, code, code, s.prior_mean, s.prior_std), out.embed, out.image,
+                          out.reward, out.reward_mean)
+    torch.testing.assert_close(tpc(shifted, ObjectiveConfig(center_norm=0.01))["center_norm"], torch.tensor(-9.0))
+    centred = ModelOutput(Latent(s.deter, code - code.mean((0, 1)), code, s.prior_mean, s.prior_std), out.embed,
+                          out.image, out.reward, out.reward_mean)
+    torch.testing.assert_close(tpc(centred, ObjectiveConfig(center_norm=0.01))["center_norm"], torch.tensor(0.0))
 
 
 def test_tpc_and_spc_gradients_reach_code_and_prior():

@@ -22,9 +22,13 @@ def _synthetic(seed: int = 0):
 
 def test_r2_matches_its_definition() -> None:
     rng = np.random.default_rng(1)
+    from sklearn.metrics import r2_score
+
     y, pred = rng.normal(size=(40, 2)), rng.normal(size=(40, 2))
-    want = 1 - ((y - pred) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
-    np.testing.assert_allclose(r2_scores(pred, y), want)
+    np.testing.assert_allclose(r2_scores(pred, y), r2_score(y, pred, multioutput="raw_values"))
+    # known values: residuals (0, 0, 1) against a total of 2; predicting the mean explains nothing
+    np.testing.assert_allclose(r2_scores(np.array([[1.0], [2.0], [4.0]]), np.array([[1.0], [2.0], [3.0]])), 0.5)
+    np.testing.assert_allclose(r2_scores(np.full((3, 1), 2.0), np.array([[1.0], [2.0], [3.0]])), 0.0)
     np.testing.assert_allclose(r2_scores(y, y), 1.0)
     assert np.isnan(r2_scores(y, np.ones_like(y))).all()  # a constant target has no R^2
 

@@ -141,6 +141,13 @@ def test_theory_draws_each_term_against_log_k(ctx, folder):
     fig, status = h.theory(ctx, [path(ctx, "debug_tpc"), path(ctx, "debug_dreamer")])
     names = [t.name for t in fig.data]
     assert "debug_tpc tpc" in names and "log K (debug_tpc)" in names
+    history = ctx.catalog.card(path(ctx, "debug_tpc")).history
+    traces = {t.name: t for t in fig.data if t.xaxis in (None, "x")}  # the left panel: the temporal term
+    for trace, key in (("debug_tpc tpc", "term/tpc"), ("log K (debug_tpc)", "bound/tpc")):
+        kept = [(s, v) for s, v in zip(history["env_steps"], history[key], strict=True) if v is not None]
+        assert kept, key
+        assert list(traces[trace].x) == pytest.approx([s / 1000 for s, _ in kept]), trace
+        assert list(traces[trace].y) == pytest.approx([v for _, v in kept]), trace
     assert "Left out (no InfoNCE history): debug_dreamer" in status and "of its bound log K" in status
     _, status = quiet(h.theory, ctx, [path(ctx, "debug_dreamer")])
     assert status.startswith("Nothing to draw") and "no InfoNCE term" in status

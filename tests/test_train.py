@@ -30,10 +30,10 @@ def test_debug_preset_trains_through_cli_and_reloads(tmp_path):
     assert "done: 120 env steps" in res.stdout
     agent = load_agent(out / CHECKPOINT)
     card = agent.card
-    for key in ("preset", "method", "task", "background", "seed", "env_steps", "wall_time_s", "eval",
-                "library_versions", "command"):
-        assert getattr(card, key) is not None, key
-    assert card.env_steps == 120 and card.seed == 3 and card.preset == "debug"
+    assert (card.preset, card.method, card.task, card.background) == ("debug", "tpc", "cartpole_balance", "none")
+    assert card.env_steps == 120 and card.seed == 3 and card.wall_time_s > 0
+    assert card.library_versions["torch"] == torch.__version__
+    assert "tpc_core.train" in card.command and "--seed 3" in card.command
     assert card.eval and np.isfinite(card.eval[-1].return_mean)
     assert card.updates == agent.updates > 0
     assert 0.1 < card.peak_rss_gib < 24  # a real process's peak memory, in GiB

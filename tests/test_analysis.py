@@ -379,8 +379,8 @@ def test_the_app_and_the_cli_measure_the_same_pca_and_shift_ratio(checkpoints) -
 
 
 def test_clip_study_rows_per_clip(checkpoints) -> None:
-    """One row per clip: a finite return, a shift that is 0 for a clip equal to the standard render's own
-    background and positive for a natural clip, and R^2 scores."""
+    """One row per clip: a finite return, a shift that is small for a clip rebuilt from the standard render's own
+    background and larger for every natural clip, and R^2 scores."""
     from tpc_core.analysis.clip_study import clip_study, study_clips
     from tpc_core.envs.video import Clip
 
@@ -396,7 +396,9 @@ def test_clip_study_rows_per_clip(checkpoints) -> None:
     plain = collect_rollouts(None, agent.cfg.env, 1, background="none", policy="random", seed=0)
     sky = np.where(plain.masks[0, ..., None], 0, plain.frames[0]).max(0, keepdims=True).astype(np.uint8)
     same = clip_study(agent, agent.cfg.env, [Clip("sky", sky)], train, probe_clips=1, progress=False)
-    assert same[0].shift < rows[0].shift
+    # (not exactly 0: the sky is rebuilt from the agent-free pixels of the frames; measured 0.76 against the
+    # natural clips' 8.3 and 2.2 on this checkpoint)
+    assert same[0].shift < 0.5 * min(r.shift for r in rows)
 
 
 def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoints, tmp_path) -> None:

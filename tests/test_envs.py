@@ -41,8 +41,13 @@ def test_shapes_and_dtypes(task: str) -> None:
         assert step.obs.shape == (64, 64, 3) and step.obs.dtype == np.uint8
         assert step.mask.shape == (64, 64) and step.mask.dtype == bool
         assert 0 < step.mask.mean() < 0.5  # the agent is in view, the sky and floor are not agent
-        step = env.step(env.action_high * 10)  # clipped, not an error
+        step = env.step(env.action_high * 10)  # clipped, not an error: the same step as the bound itself
         assert isinstance(step.reward, float) and not step.first
+        with make_env(task, episode_steps=4) as twin:
+            twin.reset()
+            bound = twin.step(env.action_high)
+            assert np.array_equal(bound.obs, step.obs) and bound.reward == step.reward
+            np.testing.assert_array_equal(twin.physics_state(), env.physics_state())
 
 
 def test_same_seed_gives_identical_episodes() -> None:
@@ -72,7 +77,16 @@ def test_composite_keeps_agent_pixels_and_shows_the_clip() -> None:
             frame = render_with_background(env, state, name, t)
             assert np.array_equal(frame.obs[mask], plain.obs[mask])
             assert not np.array_equal(frame.obs[~mask], obs[~mask])
-        assert np.array_equal(env.step(np.zeros(env.action_dim)).obs.shape, obs.shape)  # episode unharmed
+    # the re-renders leave the episode unharmed: its next step is that of a twin that rendered nothing extra
+    with make_env("cheetah_run", "video", seed=1, **FAST) as env, \
+            make_env("cheetah_run", "video", seed=1, **FAST) as twin:
+        actions = actions_for(env, 5)
+        rollout(env, actions), rollout(twin, actions)
+        state = env.physics_state()
+        env.render_state(state, "none"), env.render_state(state, t=5)
+        render_with_background(env, state, "random", 5)
+        a, b = env.step(np.zeros(env.action_dim)), twin.step(np.zeros(twin.action_dim))
+        assert np.array_equal(a.obs, b.obs) and a.reward == b.reward
 
 
 def test_stored_states_re_render_after_the_next_reset() -> None:

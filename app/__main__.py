@@ -49,10 +49,14 @@ def create(checkpoints: str | Path = "checkpoints", runs: str | Path = "runs/app
     return build(ctx), ctx
 
 
+QUEUE_SIZE = 64  # requests waiting at once, all visitors together; more are refused ("queue full")
+
+
 def launch(demo: Any, ctx: Any, host: str, port: int) -> None:
-    demo.queue(default_concurrency_limit=4).launch(
+    # the page uploads nothing: Gradio's upload route stays, capped to a size no real request needs
+    demo.queue(default_concurrency_limit=4, max_size=QUEUE_SIZE).launch(
         server_name=host, server_port=port, prevent_thread_lock=True, quiet=True, ssr_mode=False,
-        allowed_paths=[str(ctx.video_dir)], footer_links=[], mcp_server=False, pwa=False)
+        allowed_paths=[str(ctx.video_dir)], footer_links=[], mcp_server=False, pwa=False, max_file_size="1kb")
 
 
 def shutdown(demo: Any, ctx: Any) -> None:

@@ -117,8 +117,12 @@ def load_saved_probe(checkpoint: str | Path, background: str, agent: Any) -> Fea
         probe, meta = load_probe(path)
     except CheckpointError:
         return None
+    named = meta.get("checkpoint")
+    if isinstance(named, str) and Path(named).stem != Path(checkpoint).stem:
+        return None  # fitted for another checkpoint (a copied or renamed file): fit anew instead
     rssm = agent.wm.rssm
-    kind = meta.get("settings", {}).get("feature", "feat")
+    settings = meta.get("settings")
+    kind = settings.get("feature", "feat") if isinstance(settings, dict) else "feat"
     dims = {"feat": rssm.feat_dim, "code": rssm.code_dim, "deter": rssm.deter_dim}
     return FeatureProbe(probe, kind, rssm.code_dim) if dims.get(kind) == probe.feat_dim else None
 

@@ -180,7 +180,11 @@ class Catalog:
     def infos(self, paths: Sequence[Any], lo: int = 1, hi: int = 3) -> list[CheckpointInfo]:
         if not isinstance(paths, list | tuple) or not lo <= len(paths) <= hi:
             raise AppError(f"choose between {lo} and {hi} checkpoints")
-        return [self.info(p) for p in paths]
+        infos = [self.info(p) for p in paths]
+        twice = sorted({i.name for i in infos if sum(j.path == i.path for j in infos) > 1})
+        if twice:  # one run sent twice would count as two seeds
+            raise AppError(f"each checkpoint may be chosen once: {', '.join(twice)} was chosen more than once")
+        return infos
 
     def card(self, path: Any) -> TrainingCard:
         """The training card of a listed checkpoint (read from the file's header, no weights loaded)."""

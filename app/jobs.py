@@ -2,7 +2,7 @@
 
 Progress is read from the run's ``metrics.jsonl``; while a run is going its folder is hidden from the
 checkpoint lists, and when it ends well its checkpoint appears there. At most ``max_running`` runs at once
-(a 2-core machine); the server stops its runs when it exits.
+(a 2-core machine) and ``max_total`` per server (each leaves a folder); the server stops its runs when it exits.
 """
 
 from __future__ import annotations
@@ -53,10 +53,11 @@ class _Job:
 class TrainJobs:
     """Training subprocesses, shared by every visitor (each visitor polls the ids it started)."""
 
-    def __init__(self, runs_dir: str | Path, catalog: Catalog, max_running: int = 1):
+    def __init__(self, runs_dir: str | Path, catalog: Catalog, max_running: int = 1, max_total: int = 20):
         self.runs_dir = Path(runs_dir)
         self.catalog = catalog
         self.max_running = max_running
+        self.max_total = max_total
         self._jobs: dict[str, _Job] = {}
         self._lock = threading.Lock()
 
@@ -79,19 +80,26 @@ class TrainJobs:
         with self._lock:
             if sum(j.process.poll() is None for j in self._jobs.values()) >= self.max_running:
                 raise AppError("a training run is already going; wait for it to finish")
+            if len(self._jobs) >= self.max_total:
+                raise AppError(f"this server has started its {self.max_total} training runs; restart it to start "
+                               f"more (their folders are under `{self.runs_dir}`)")
             job_id = uuid.uuid4().hex[:8]
             name = f"{method}_{preset}_{background}_r{scale:g}_s{seed}_{job_id}"
             out = self.runs_dir / name
-            out.mkdir(parents=True, exist_ok=False)
             log = out / "train.log"
             cmd = [sys.executable, "-m", "tpc_core.train", "--preset", preset, "--method", method,
                    "--background", background, "--steps", str(steps), "--seed", str(seed),
                    "--objective.scales.reward", repr(scale), "--train.threads", "1", "--out", str(out),
                    "--no-progress", "--no-tensorboard"]
-            self.catalog.hidden_dirs.add(out.resolve())
-            with open(log, "w") as f:
-                process = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                           start_new_session=True, cwd=os.getcwd())
+            try:
+                out.mkdir(parents=True, exist_ok=False)
+                self.catalog.hidden_dirs.add(out.resolve())
+                with open(log, "w") as f:
+                    process = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                               start_new_session=True, cwd=os.getcwd())
+            except OSError as e:  # a full disk, a read-only folder: say so, and list nothing half-made
+                self.catalog.hidden_dirs.discard(out.resolve())
+                raise AppError(f"could not start the training run in `{out}`: {e.strerror or e}") from None
             self._jobs[job_id] = _Job(job_id, out, steps, process, time.time(), log)
         return job_id
 
@@ -139,6 +147,8 @@ def _progress(metrics: Path) -> tuple[int, float | None]:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue  # a line being written
+        if not isinstance(row, dict) or not isinstance(row.get("env_steps"), int | float):
+            continue  # not a metrics row
         ret = row.get("train/return")
-        return int(row.get("env_steps", 0)), float(ret) if ret is not None else None
+        return int(row["env_steps"]), float(ret) if isinstance(ret, int | float) else None
     return 0, None

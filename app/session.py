@@ -87,14 +87,16 @@ class Memo:
                 return self._data[key]
             key_lock = self._pending.setdefault(key, threading.Lock())
         with key_lock:
-            with self._lock:
-                if key in self._data:
-                    return self._data[key]
-            value = compute()
-            self.put(key, value)
-            with self._lock:
-                self._pending.pop(key, None)
-            return value
+            try:
+                with self._lock:
+                    if key in self._data:
+                        return self._data[key]
+                value = compute()
+                self.put(key, value)
+                return value
+            finally:  # also when compute() fails: a failing key must not stay behind
+                with self._lock:
+                    self._pending.pop(key, None)
 
     def put(self, key: Hashable, value: Any) -> None:
         with self._lock:
@@ -290,6 +292,9 @@ class Session:
         driver, background, split, seed, steps = self.check_rollout_args(infos[0].path, background, split, seed,
                                                                           steps)
         _same_task(infos)
+        if steps + 1 - OBSERVE < 1:
+            raise AppError(f"the episode needs at least {OBSERVE} steps: {OBSERVE} frames to observe, then at least "
+                           f"one to imagine (got {steps})")
         horizon = check_int(horizon, 1, min(MAX_HORIZON, steps + 1 - OBSERVE), "horizon")
         start = check_int(start, 0, steps + 1 - OBSERVE - horizon,
                           f"start step (observing {OBSERVE} and imagining {horizon} of {steps + 1} frames)")

@@ -27,6 +27,10 @@ view) and at what probe decoders can reconstruct from it, and see how the reward
 **Tour** walks through the paper's claims, one figure and one measured verdict at a time."""
 
 PROGRESS = gr.Progress()  # gradio fills in a per-request tracker for handlers declaring this default
+# Every visitor shares the machine's cores: the analysis handlers (imagine, latents, probes, tour figures) take
+# two slots between them, and live rollouts (which stream for as long as the episode lasts) two of their own.
+HEAVY = {"concurrency_id": "analysis", "concurrency_limit": 2}
+STREAMS = {"concurrency_id": "rollout", "concurrency_limit": 2}
 _HOST = re.compile(r"^[A-Za-z0-9.\-]+$")
 
 
@@ -181,29 +185,28 @@ def build(ctx: AppContext) -> gr.Blocks:
             yield from h.rollout(ctx, checkpoint, background, split, seed, steps, fps)
 
         r_run.click(rollout, [r_ckpt, *r_common, r_fps], [r_frame, r_status, r_video], api_name="rollout",
-                    concurrency_limit=4)
+                    **STREAMS)
 
         def imagine(checkpoint, background, split, seed, steps, start, horizon, progress=PROGRESS):
             return h.imagine(ctx, checkpoint, background, split, seed, steps, start, horizon, progress)
 
         i_run.click(imagine, [i_ckpt, *i_common, i_start, i_horizon],
-                    [i_grid, i_plot, i_status], api_name="imagine", concurrency_limit=4)
+                    [i_grid, i_plot, i_status], api_name="imagine", **HEAVY)
         l_inputs = [state, l_ckpts, *l_common, l_color]
 
         def latents(st, checkpoints, background, split, seed, steps, color, progress=PROGRESS):
             return h.latents(ctx, (st or {}).get("token"), checkpoints, background, split, seed, steps, color,
                              progress)
 
-        l_run.click(latents, l_inputs, [l_plot, l_status], api_name="latents", concurrency_limit=4)
+        l_run.click(latents, l_inputs, [l_plot, l_status], api_name="latents", **HEAVY)
         for trigger in (l_common[0].change, l_color.change):  # switching the background or colour redraws
-            trigger(latents, l_inputs, [l_plot, l_status], api_visibility="private", concurrency_limit=4,
+            trigger(latents, l_inputs, [l_plot, l_status], api_visibility="private", **HEAVY,
                     trigger_mode="always_last")
 
         def probes(checkpoints, background, seed, steps, progress=PROGRESS):
             return h.probes(ctx, checkpoints, background, seed, steps, progress)
 
-        p_run.click(probes, [p_ckpts, *p_common], [p_grid, p_status], api_name="probes",
-                    concurrency_limit=4)
+        p_run.click(probes, [p_ckpts, *p_common], [p_grid, p_status], api_name="probes", **HEAVY)
         def reward_weight(scale):
             return h.reward_weight(ctx, scale)
 
@@ -258,7 +261,7 @@ def build(ctx: AppContext) -> gr.Blocks:
 
         tour_outputs = [g_plot, g_image, g_caption, g_verdict, g_status]
         g_step.change(tour_text, [g_step], [g_question, g_open], api_visibility="private")
-        g_step.change(tour_step, [g_step], tour_outputs, api_name="tour_step", concurrency_limit=4,
+        g_step.change(tour_step, [g_step], tour_outputs, api_name="tour_step", **HEAVY,
                       trigger_mode="always_last")
         demo.load(tour_step, [g_step], tour_outputs, api_visibility="private")
         g_prev.click(lambda k: tour_move(k, -1), [g_step], [g_step], api_visibility="private")

@@ -3,7 +3,7 @@
 Each Gradio session gets a token; its iframe connects Viser's websocket at ``/t/<token>`` (Viser's
 ``?websocket=`` URL parameter), and :meth:`LatentViewer.show` draws that session's
 :class:`~app.analysis_api.LatentStudy` for the clients of that token only, so visitors never see each other's
-scenes. A client opened without a token (Viser's page directly) mirrors the latest scene.
+scenes. A client opened without a token (Viser's page directly) is shown none of them, only where to open it.
 
 Per client: ``gui_time`` (time slider: a marker per method and its shift from the reference), ``gui_color``
 (colour by time, reward or background), ``gui_reference`` (show the 'none' background points). Scene updates
@@ -77,7 +77,6 @@ class LatentViewer:
         self.server.scene.set_up_direction("+z")
         self._lock = threading.RLock()
         self._scenes: dict[str, tuple[LatentStudy, str]] = {}
-        self._latest: str | None = None
         self._clients: dict[int, _Client] = {}
         self.draws: dict[str, int] = {}  # token -> scenes drawn for its clients (read by tests)
         self.server.on_client_connect(self._on_connect)
@@ -96,29 +95,29 @@ class LatentViewer:
 
     # ------------------------------------------------------------------------------ publishing
     def show(self, token: str, study: LatentStudy, color: str = "time") -> None:
-        """Draw ``study`` for every client of ``token`` (and for clients that follow the latest scene)."""
+        """Draw ``study`` for every client of ``token``."""
         color = color if color in COLOR_MODES else "time"
         with self._lock:
             self._scenes.pop(token, None)
             self._scenes[token] = (study, color)  # newest last
             while len(self._scenes) > MAX_SCENES:
-                self._scenes.pop(next(iter(self._scenes)))
-            self._latest = token
-            targets = [c for c in self._clients.values() if c.token in (token, "")]
+                oldest = next(iter(self._scenes))
+                self._scenes.pop(oldest)
+                self.draws.pop(oldest, None)
+            targets = [c for c in self._clients.values() if token and c.token == token]
         for client in targets:
             self._draw(client)
 
     def _scene_for(self, client: _Client) -> tuple[LatentStudy, str] | None:
         with self._lock:
-            key = client.token if client.token else self._latest
-            return self._scenes.get(key) if key is not None else None
+            return self._scenes.get(client.token) if client.token else None
 
     # ------------------------------------------------------------------------------ clients
     def _token_of(self, handle: Any) -> str:
         """The token in the websocket path (``/t/<token>``); '' when opened without one.
 
         Reads the websocket request of Viser's connection (private in viser 1.1.1, pinned); any other shape
-        of that internal makes the client follow the latest scene instead.
+        of that internal makes the client tokenless (it is shown no scene).
         """
         try:
             path = self.server._websock_server._live_connections[handle.client_id].request.path
@@ -130,7 +129,10 @@ class LatentViewer:
     def _on_connect(self, handle: Any) -> None:
         client = _Client(self._token_of(handle), handle)
         gui = handle.gui
-        client.gui["gui_info"] = gui.add_markdown("**Latent PCA** — run the *Latents* tab of the study app.")
+        client.gui["gui_info"] = gui.add_markdown(
+            "**Latent PCA** — run the *Latents* tab of the study app." if client.token else
+            "**Latent PCA** — open this view from the *Latents* tab of the study app: each visitor sees only "
+            "their own scenes there.")
         client.gui["gui_color"] = gui.add_dropdown("Colour by", COLOR_MODES, initial_value="time")
         client.gui["gui_reference"] = gui.add_checkbox("Show 'none' background", True)
         client.gui["gui_time"] = gui.add_slider("Time step", 0, 1, 1, 0)

@@ -143,6 +143,17 @@ def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     assert here.precision.name == resolve("auto")
     assert np.abs(here.decode(feats).astype(int) - probe.decode(feats).astype(int)).max() <= 3
     assert probe.decode(feats).shape == (3, 64, 64, 3) and probe.decode(feats).dtype == np.uint8
+    # sizes and metadata are checked before a decoder is built
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(path), framework="pt") as f:
+        strings, tensors = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    for change, message in (({"depth": str(10**6)}, "out of range"), ({"meta": "[1, 2]"}, "meta must be a JSON")):
+        crafted = tmp_path / "crafted.probe-none.safetensors"
+        save_file(tensors, str(crafted), metadata={**strings, **change})
+        with pytest.raises(CheckpointError, match=message):
+            load_probe(crafted)
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError):
         load_probe(path)

@@ -131,6 +131,15 @@ def test_corrupt_and_incompatible_checkpoints_give_clear_messages(ckpt_dir, tmp_
     assert len(frames) == 1 and frames[0][1].startswith("⚠️ mismatch: weights do not match the stored config")
     status = quiet(h.imagine, bad, str(folder / "broken.safetensors"), "none", "train", 0, 0, 0, 3)[-1]
     assert "unknown checkpoint" in status
+    save_file(tensors, str(folder / "counters.safetensors"), metadata={**meta, "counters": "[]"})
+    text, _ = h.banner(make_ctx(folder, tmp_path / "runs"))
+    assert "counters: " in text and "the stored counters must be an object of numbers" in text
+
+
+def test_a_checkpoint_chosen_twice_is_refused(ctx):
+    p = path_of(ctx, "tpc")
+    status = quiet(h.learning_curves, ctx, [p, p])[-1]
+    assert status.startswith("⚠️ each checkpoint may be chosen once: ")
 
 
 # ---------------------------------------------------------------------------------------- rollout
@@ -189,6 +198,9 @@ def test_memo_computes_each_key_once():
     for t in threads:
         t.join()
     assert len(calls) == 1
+    with pytest.raises(ZeroDivisionError):  # a failing computation leaves nothing behind and is tried again
+        memo.get("bad", lambda: 1 / 0)
+    assert "bad" not in memo._pending and memo.get("bad", lambda: "ok") == "ok"
     memo.get("a", lambda: 1), memo.get("b", lambda: 2)
     assert memo.get("k", lambda: "again") == "again"  # evicted (LRU of 2)
 
@@ -211,6 +223,8 @@ def test_imagination_rows_plot_and_range_checks(ctx):
                                             "between 0 and 11")):
         out = quiet(h.imagine, ctx, path, "none", "train", 0, 0, start, horizon)
         assert out[-1].startswith("⚠️") and message in out[-1], out[-1]
+    short = quiet(h.imagine, ctx, path, "none", "train", 0, 3, 0, 1)[-1]  # 4 frames: nothing left to imagine
+    assert short.startswith("⚠️ the episode needs at least 5 steps"), short
 
 
 def test_imagination_of_three_checkpoints_on_one_episode(ctx):
@@ -331,6 +345,21 @@ def test_training_control_runs_and_adds_the_checkpoint(ctx):
     assert any("λ4=5" in label for label, _ in out[2]["choices"])
 
 
+def test_training_control_limits_and_failures_are_messages(ctx, tmp_path):
+    from app.jobs import TrainJobs, _progress
+
+    spent = TrainJobs(tmp_path / "runs", ctx.catalog, max_total=0)
+    with pytest.raises(AppError, match="has started its 0 training runs"):
+        spent.start("debug", "tpc", "none", 1.0, 40, 0)
+    (tmp_path / "file").write_text("")  # the runs folder cannot be made: a clear message, nothing left hidden
+    with pytest.raises(AppError, match="could not start the training run"):
+        TrainJobs(tmp_path / "file" / "runs", ctx.catalog).start("debug", "tpc", "none", 1.0, 40, 0)
+    assert not any("file" in str(d) for d in ctx.catalog.hidden_dirs)
+    metrics = tmp_path / "metrics.jsonl"
+    metrics.write_text('{"env_steps": 40, "train/return": 3.5}\n[1]\n{"env_steps": null}\n{"env_st')
+    assert _progress(metrics) == (40, 3.5)
+
+
 # ---------------------------------------------------------------------------------------- viser routing
 def test_viser_token_comes_from_the_websocket_path(free_port):
     """Each session's iframe connects to /t/<token>; the browser test checks the drawing end to end."""
@@ -348,6 +377,17 @@ def test_viser_token_comes_from_the_websocket_path(free_port):
             live[cid] = SimpleNamespace(request=SimpleNamespace(path=path))
             assert viewer._token_of(SimpleNamespace(client_id=cid)) == token
         assert viewer._token_of(SimpleNamespace(client_id=12345)) == ""
+        # a client without a token (Viser's page opened directly) is shown nobody's scene
+        from app.viewer3d import MAX_SCENES, _Client
+
+        study = object()  # no client of these tokens is connected, so nothing is drawn
+        viewer.show("t0", study)
+        viewer.draws["t0"] = 1
+        assert viewer._scene_for(_Client("t0", None)) == (study, "time")
+        assert viewer._scene_for(_Client("", None)) is None
+        for i in range(1, MAX_SCENES + 1):  # the oldest session's scene and its count go together
+            viewer.show(f"t{i}", study)
+        assert "t0" not in viewer._scenes and "t0" not in viewer.draws and len(viewer._scenes) == MAX_SCENES
     finally:
         viewer.stop()
 
@@ -382,6 +422,11 @@ def test_api_through_gradio_client(server, ckpt_dir):
     plot, status = client.predict([tpc], "random", "train", 0, 0, "reward", api_name="/latents")
     assert plot["type"] == "plotly" and "| tpc |" in status
     assert "unknown checkpoint" in client.predict(["/etc/passwd"], "none", 0, 0, api_name="/probes")[-1]
+    # the page uploads nothing; Gradio's upload route refuses anything but a tiny file
+    import requests
+
+    big = requests.post(f"{server}gradio_api/upload", files={"files": ("x.bin", b"0" * 4096)}, timeout=30)
+    assert big.status_code == 413, big.text
 
 
 def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path, free_port):

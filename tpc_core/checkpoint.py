@@ -103,6 +103,9 @@ def _checked(path: str | os.PathLike, meta: dict[str, str]) -> tuple[Config, Tra
         action_dim = int(meta["action_dim"])
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}: checkpoint metadata is incomplete or from another version: {e}") from e
+    if not isinstance(counters, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in counters.values()):
+        raise CheckpointError(f"{path}: the stored counters must be an object of numbers; got {counters!r:.80}")
     card = _parse_card(path, meta)
     try:
         validate(cfg)

@@ -69,6 +69,10 @@ class ProbeErrors:
     frames: int
 
 
+MAX_FEAT_DIM = 1024 + 4096  # the largest code + deterministic state a checkpoint's config allows
+MAX_DEPTH = 256  # as model.depth
+
+
 class Probe(nn.Module):
     """A ConvDecoder on standardised features (mean/std of the training features are buffers)."""
 
@@ -301,9 +305,16 @@ def load_probe(path: str | os.PathLike, precision: str = "auto") -> tuple[Probe,
     in ``precision`` (default ``auto``: the fastest on this machine; the fitted one is in ``meta["fit"]``)."""
     strings, tensors = read_safetensors(path, PROBE_FORMAT, str(PROBE_VERSION), kind="probe")
     try:
-        probe = Probe(int(strings["feat_dim"]), int(strings["depth"]), resolve(precision))
-        probe.load_state_dict(tensors, strict=True)
+        feat_dim, depth = int(strings["feat_dim"]), int(strings["depth"])
         meta = json.loads(strings["meta"])
+        # checked before the decoder is built: a crafted size must not take the machine's memory
+        if not (1 <= feat_dim <= MAX_FEAT_DIM and 1 <= depth <= MAX_DEPTH):
+            raise ValueError(f"feat_dim {feat_dim} (1 to {MAX_FEAT_DIM}) or depth {depth} (1 to {MAX_DEPTH}) "
+                             "out of range")
+        if not isinstance(meta, dict):
+            raise ValueError(f"meta must be a JSON object, got {type(meta).__name__}")
+        probe = Probe(feat_dim, depth, resolve(precision))
+        probe.load_state_dict(tensors, strict=True)
     except (RuntimeError, ValueError, KeyError) as e:
         raise CheckpointError(f"{path}: not a readable probe file: {e}") from e
     return probe.eval(), meta

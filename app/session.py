@@ -266,8 +266,10 @@ class Session:
         return self._frames.get(key, compute)
 
     # ------------------------------------------------------------------------------ studies
-    def probe(self, path: str, background: str, steps: int, progress: Progress | None = None) -> Any:
-        """A probe decoder for this checkpoint, fitted on its own episodes with ``background`` (train clips)."""
+    def probe(self, path: str, background: str, progress: Progress | None = None) -> Any:
+        """A probe decoder for this checkpoint: the one shipped beside it, else fitted on its own whole
+        episodes with ``background`` (train clips), once per checkpoint and background whatever a view's
+        episode length (a visitor changing the steps does not refit it)."""
         info = self.catalog.info(path)
         agent = self.catalog.agent(path)
 
@@ -276,11 +278,12 @@ class Session:
             if saved is not None:
                 return saved
             _say(progress, f"collecting episodes for the {info.method} probe")
+            steps = self.episode_steps(path)
             episodes = [self.episode(path, background, "train", s, steps) for s in PROBE_SEEDS]
             _say(progress, f"fitting the {info.method} probe decoder")
             return api.fit_probe(agent, [e.obs for e in episodes], [e.action for e in episodes])
 
-        key = (info.path, Path(info.path).stat().st_mtime_ns, background, steps)
+        key = (info.path, Path(info.path).stat().st_mtime_ns, background)
         return self._probes.get(key, compute)
 
     def imagination(self, paths: Any, background: Any, split: Any, seed: Any, steps: Any, start: Any,
@@ -302,7 +305,7 @@ class Session:
         episode = self.episode(driver.path, background, split, seed, steps)
         out = []
         for info in infos:
-            probe = self.probe(info.path, background, steps, progress)
+            probe = self.probe(info.path, background, progress)
             _say(progress, f"imagining with {info.method}")
             out.append(api.imagine(self.catalog.agent(info.path), probe, episode.obs, episode.action,
                                    episode.reward, start, OBSERVE, horizon, info.method, info.label))
@@ -335,7 +338,7 @@ class Session:
         _same_task(infos)
         _say(progress, "running the policy on held-out clips")
         episode = self.episode(driver.path, background, split, seed, steps)
-        probes = [self.probe(i.path, background, steps, progress) for i in infos]
+        probes = [self.probe(i.path, background, progress) for i in infos]
         agents = [self.catalog.agent(i.path) for i in infos]
         _say(progress, "reconstructing")
         return api.probe_study([i.method for i in infos], [i.label for i in infos], agents, probes, episode.obs,

@@ -172,6 +172,30 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     assert bad.returncode == 2 and "not found" in bad.stderr
 
 
+def test_mode_action_compares_both_modes_on_the_same_episodes(tmp_path):
+    """A wide-std untrained actor: tanh(mean) stays near 0, the likeliest sample sits near +-1, so their
+    returns on the same episodes differ (a real difference, not one column printed twice)."""
+    import subprocess
+    import sys
+
+    import torch
+
+    path = tmp_path / "a.safetensors"
+    torch.manual_seed(0)
+    checkpoint.save(path, Agent(make_config("debug", "tpc"), 1), {"method": "tpc", "eval_split": "train"},
+                    optimizer=False, half=True)
+    cmd = [sys.executable, str(SCRIPTS / "mode_action.py"), str(path), "--episodes", "2"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    head, _, row = res.stdout.strip().splitlines()
+    assert head == "| checkpoint | tanh | samples |" and row.startswith("| a |")
+    tanh, samples = (float(c.split("+-")[0]) for c in row.strip("|").split("|")[1:])
+    assert tanh != samples
+    bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "not found" in bad.stderr
+
+
 def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path):
     """(b) on the source-disjoint corpus (against Dreamer at 1 and at 1000, and TPC's generalisation), (c) on the
     online models' probes, (e) only TPC performs on the random background, (f) the separately learned reward."""

@@ -55,6 +55,20 @@ def test_resume_continues_step_count_and_replay(tmp_path):
     card = train(longer, out, progress=False, tensorboard=False)
     assert card.env_steps == 200 and len(Replay(out / "replay")) == 5
     assert card.updates > first["updates"]
+    # each (re)start's machine, from the run's start events: where every figure of the card was measured
+    assert [m["env_steps"] for m in card.machines] == [0, 120]
+    for m in card.machines:
+        assert m["device"] == "cpu" and m["threads"] == 1 and m["precision"] == "fp32" and m["cpu"]
+    # a card written before version 4 takes its machines from the run folder when exported
+    import dataclasses
+
+    from tpc_core.card import machine_summary
+
+    agent, old_card, counters, _ = checkpoint.load(out / CHECKPOINT)
+    checkpoint.save(out / CHECKPOINT, agent, dataclasses.replace(old_card, machines=None), counters)
+    _, exported = checkpoint.export(out / CHECKPOINT, tmp_path / "small.safetensors")
+    assert exported.machines == card.machines
+    assert machine_summary(exported) == f"{card.machines[0]['cpu'].split(' (')[0].replace('(R)', '')}, 1 thr."
     # another config in the same folder is refused instead of silently mixing runs
     with pytest.raises(SystemExit, match="another config"):
         train(make_config("debug", "tpc", model={"units": 8}), out, progress=False, tensorboard=False)

@@ -4,7 +4,7 @@ A versioned dataclass with a JSON round trip (:meth:`TrainingCard.to_json` / :me
 Version 1 cards (plain dicts, before this class) read as the current version: ``world_model_only`` is then
 derived from their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour
 learning). Version 3 adds ``history``: the objective's terms and their bounds over training (cards before it have
-none).
+none). Version 4 adds ``machines``: the CPU (or device), threads and precision of each (re)start of the run.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CARD_VERSION = 3
+CARD_VERSION = 4
 #: What a card keeps of a run's ``metrics.jsonl`` (:func:`history_from_metrics`): every logged key with one of
 #: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``) and these keys.
 HISTORY_PREFIXES = ("term/", "bound/")
@@ -61,6 +61,9 @@ class TrainingCard:
     #: ``{"env_steps": [...], "term/tpc": [...], "bound/tpc": [...], ...}``, one entry per logged episode
     #: (None where a row lacks the key); what the app's theory figure draws. None on cards before version 3.
     history: dict[str, list[float | None]] | None = None
+    #: Where the run trained: one entry per (re)start, ``{"env_steps", "device", "cpu", "threads", "precision"}``,
+    #: from the ``start`` events of its ``metrics.jsonl`` (:func:`machines_from_metrics`); None before version 4.
+    machines: list[dict[str, Any]] | None = None
     version: int = CARD_VERSION
 
     @property
@@ -104,6 +107,37 @@ class TrainingCard:
     @classmethod
     def from_json(cls, text: str) -> TrainingCard:
         return cls.from_dict(json.loads(text))
+
+
+MACHINE_KEYS = ("env_steps", "device", "cpu", "threads", "precision")
+
+
+def machines_from_metrics(path: str | Path) -> list[dict[str, Any]] | None:
+    """The card's ``machines``: the ``start`` events of a run's ``metrics.jsonl`` (written at every start and
+    resume, :func:`tpc_core.train.train`), each kept as :data:`MACHINE_KEYS`; ``None`` when there are none."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and row.get("event") == "start":
+            out.append({k: row[k] for k in MACHINE_KEYS if k in row})
+    return out or None
+
+
+def machine_summary(card: TrainingCard) -> str:
+    """The card's machines in a few words (the CPU model and its threads; each distinct one once), or "-"."""
+    seen: list[str] = []
+    for m in card.machines or []:
+        cpu = str(m.get("cpu") or m.get("device") or "?").split(" (")[0].replace("(R)", "").replace("(TM)", "")
+        text = f"{cpu}, {m['threads']} thr." if m.get("threads") else cpu
+        if text not in seen:
+            seen.append(text)
+    return "; ".join(seen) or "-"
 
 
 def history_from_metrics(path: str | Path) -> dict[str, list[float | None]] | None:

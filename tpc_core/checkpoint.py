@@ -18,7 +18,7 @@ import torch
 from safetensors.torch import save_file
 
 from .agent import Agent
-from .card import TrainingCard, history_from_metrics
+from .card import TrainingCard, history_from_metrics, machines_from_metrics
 from .config import Config, from_dict, to_dict, validate
 from .files import CheckpointError, atomic_path, read_safetensors
 from .precision import RESOLVED
@@ -174,11 +174,15 @@ def export(source: str | os.PathLike, target: str | os.PathLike, exported_from: 
            ) -> tuple[Path, TrainingCard]:
     """A run's checkpoint as a compact, act-only file (float16 weights, no optimiser state) whose card names
     ``exported_from`` (default: ``source``). A card without a training history (written by code before card
-    version 3) takes it from the ``metrics.jsonl`` beside ``source``, where there is one."""
+    version 3) takes it from the ``metrics.jsonl`` beside ``source``, where there is one, and so do the machines
+    it trained on (card version 4)."""
     agent, card, counters, _ = load(source)
     card.exported_from = str(source) if exported_from is None else exported_from
+    metrics = Path(source).parent / "metrics.jsonl"
     if card.history is None:
-        card.history = history_from_metrics(Path(source).parent / "metrics.jsonl")
+        card.history = history_from_metrics(metrics)
+    if card.machines is None:
+        card.machines = machines_from_metrics(metrics)
     return save(target, agent, card, counters, optimizer=False, half=True), card
 
 

@@ -23,7 +23,7 @@ import torch
 
 from . import checkpoint
 from .agent import Agent
-from .card import Evaluation, TrainingCard, history_from_metrics
+from .card import Evaluation, TrainingCard, history_from_metrics, machines_from_metrics
 from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, eval_split, make_config, setting, to_dict
 from .precision import cpu_info
@@ -205,6 +205,7 @@ def _card(card: TrainingCard, counters: dict[str, Any], out: Path) -> TrainingCa
     peak = counters.get("peak_rss_gib")
     return dataclasses.replace(card, env_steps=counters["env_steps"], updates=counters["updates"],
                                history=history_from_metrics(out / "metrics.jsonl") or card.history,
+                               machines=machines_from_metrics(out / "metrics.jsonl") or card.machines,
                                wall_time_s=round(counters["wall_time"], 1),
                                skipped_updates=counters.get("skipped_updates", 0),
                                peak_rss_gib=round(peak, 2) if peak is not None else card.peak_rss_gib,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..card import machine_summary
 from ..checkpoint import CheckpointError, read_card
 from ..config import CLIP_BACKGROUNDS
 from .blocks import rewrite_block
@@ -40,14 +41,14 @@ def row(path: Path, name: str, results: dict[str, dict]) -> str:
     return (f"| `{name}` | {card.method} | {card.task} | {card.background} | "
             f"{scales.get('reward', '-')} | {negatives_of(card) or '-'} | {card.seed} | {card.preset} | "
             f"{card.env_steps} | "
-            f"{card.wall_time_s / 60:.0f} min | {card.eval_split}{clips} | {last_text} | {best_text} | "
-            f"{many_text} |")
+            f"{card.wall_time_s / 60:.0f} min | {machine_summary(card)} | {card.eval_split}{clips} | {last_text} | "
+            f"{best_text} | {many_text} |")
 
 
 def table(folder: Path, results: dict[str, dict] | None = None) -> str:
     results = load_results(RESULTS) if results is None else results
     head = ("| checkpoint | method | task | background | lambda4 | negatives | seed | preset | env steps | wall time | "
-            "eval clips | final eval (1 ep.) | best eval (1 ep.) | final policy |\n|" + "---|" * 14)
+            "trained on | eval clips | final eval (1 ep.) | best eval (1 ep.) | final policy |\n|" + "---|" * 15)
     rows = []
     for path in sorted([*folder.glob("*.safetensors"), *folder.glob("*/*.safetensors")]):
         if ".probe-" in path.name:
@@ -55,8 +56,8 @@ def table(folder: Path, results: dict[str, dict] | None = None) -> str:
         try:
             rows.append(row(path, str(path.relative_to(folder)), results))
         except CheckpointError as e:
-            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 13)
-    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 13)
+            rows.append(f"| `{path.relative_to(folder)}` | unreadable: {e} |" + " |" * 14)
+    return head + "\n" + ("\n".join(rows) if rows else "| (no checkpoints yet) |" + " |" * 14)
 
 
 def main() -> None:

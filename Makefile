@@ -31,6 +31,7 @@ demo: install
 	$(PY) -m tpc_core.envs.demo
 
 test: install browser
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 lint: install

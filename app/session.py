@@ -94,9 +94,10 @@ class Memo:
                 value = compute()
                 self.put(key, value)
                 return value
-            finally:  # also when compute() fails: a failing key must not stay behind
-                with self._lock:
-                    self._pending.pop(key, None)
+            finally:  # also when compute() fails: a failing key must not stay behind (but only our own lock:
+                with self._lock:  # a later one may already wait under this key)
+                    if self._pending.get(key) is key_lock:
+                        del self._pending[key]
 
     def put(self, key: Hashable, value: Any) -> None:
         with self._lock:

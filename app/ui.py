@@ -263,7 +263,7 @@ def build(ctx: AppContext) -> gr.Blocks:
         g_step.change(tour_text, [g_step], [g_question, g_open], api_visibility="private")
         g_step.change(tour_step, [g_step], tour_outputs, api_name="tour_step", **HEAVY,
                       trigger_mode="always_last")
-        demo.load(tour_step, [g_step], tour_outputs, api_visibility="private")
+        demo.load(tour_step, [g_step], tour_outputs, api_visibility="private", **HEAVY)
         g_prev.click(lambda k: tour_move(k, -1), [g_step], [g_step], api_visibility="private")
         g_next.click(lambda k: tour_move(k, 1), [g_step], [g_step], api_visibility="private")
         g_open.click(tour_open, [g_step], [tabs, *controls.values(), g_status], api_name="tour_open")

@@ -184,7 +184,8 @@ class LatentViewer:
                                        f"Shift ratio (0 = ignores the background): {names}.")
             self._place_markers(client, study, parts)
         with self._lock:
-            self.draws[client.token] = self.draws.get(client.token, 0) + 1
+            if client.token in self._scenes:  # not for a session whose scene was evicted meanwhile
+                self.draws[client.token] = self.draws.get(client.token, 0) + 1
 
     def _place_markers(self, client: _Client, study: LatentStudy, parts: list) -> None:
         t = min(int(client.gui["gui_time"].value), study.steps - 1)

@@ -154,6 +154,11 @@ def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:
         save_file(tensors, str(crafted), metadata={**strings, **change})
         with pytest.raises(CheckpointError, match=message):
             load_probe(crafted)
+    from tpc_core.analysis.probes import MAX_DEPTH
+
+    with pytest.raises(ValueError, match=f"probe depth must be from 0 .* to {MAX_DEPTH}"):  # never one it cannot load
+        fit_probe(np.random.rand(8, 5).astype(np.float32), np.zeros((8, 64, 64, 3), np.uint8),
+                  ProbeSettings(epochs=1, batch=4, depth=MAX_DEPTH + 1))
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError):
         load_probe(path)

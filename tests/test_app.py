@@ -351,10 +351,20 @@ def test_training_control_limits_and_failures_are_messages(ctx, tmp_path):
     spent = TrainJobs(tmp_path / "runs", ctx.catalog, max_total=0)
     with pytest.raises(AppError, match="has started its 0 training runs"):
         spent.start("debug", "tpc", "none", 1.0, 40, 0)
-    (tmp_path / "file").write_text("")  # the runs folder cannot be made: a clear message, nothing left hidden
+    (tmp_path / "file").write_text("")  # the runs folder cannot be made: a clear message
     with pytest.raises(AppError, match="could not start the training run"):
         TrainJobs(tmp_path / "file" / "runs", ctx.catalog).start("debug", "tpc", "none", 1.0, 40, 0)
-    assert not any("file" in str(d) for d in ctx.catalog.hidden_dirs)
+    import subprocess
+
+    def no_process(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as mp:  # the folder is made, the process cannot start: nothing left hidden
+        mp.setattr(subprocess, "Popen", no_process)
+        with pytest.raises(AppError, match="No space left on device"):
+            TrainJobs(tmp_path / "runs", ctx.catalog).start("debug", "tpc", "none", 1.0, 40, 0)
+    made = list((tmp_path / "runs").iterdir())
+    assert len(made) == 1 and made[0].resolve() not in ctx.catalog.hidden_dirs
     metrics = tmp_path / "metrics.jsonl"
     metrics.write_text('{"env_steps": 40, "train/return": 3.5}\n[1]\n{"env_steps": null}\n{"env_st')
     assert _progress(metrics) == (40, 3.5)

@@ -256,7 +256,7 @@ def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts,
     assert "| none | 1.0 | batch | 0 |" in rows["negbatch/tpc_none_nb.safetensors"]
     assert "| none | 1.0 | - | 0 |" in rows["dreamer_none.safetensors"]
     assert "| 200.0 | 200.0 @ 100k | 180.0 ± 5.0 (10 ep.) |" in rows["tpc_none.safetensors"]
-    assert "| 0 min | - | train |" in rows["tpc_none.safetensors"]  # a card that names no machine: the CPU column says so
+    assert "| 0 min | - | train |" in rows["tpc_none.safetensors"]  # a card naming no machine: the CPU column says so
     assert "world model only" in rows["tpc_random_wm.safetensors"] and "900" not in rows["tpc_random_wm.safetensors"]
     assert rows["ablations/tpc_none_x.safetensors"].endswith("| 50.0 | 50.0 @ 100k | - |")  # stale: not shown
 

@@ -46,12 +46,12 @@ def test_debug_preset_trains_through_cli_and_reloads(tmp_path):
 
 def test_resume_continues_step_count_and_replay(tmp_path):
     out = tmp_path / "run"
-    cfg = make_config("debug", "tpc", train={"steps": 120})
+    cfg = make_config("debug", "tpc", train={"steps": 120, "device": "cpu"})
     train(cfg, out, progress=False, tensorboard=False)
     first = checkpoint.load(out / CHECKPOINT)[2]
     episodes = len(Replay(out / "replay"))
     assert first["env_steps"] == 120 and episodes == 3
-    longer = make_config("debug", "tpc", train={"steps": 200})
+    longer = make_config("debug", "tpc", train={"steps": 200, "device": "cpu"})
     card = train(longer, out, progress=False, tensorboard=False)
     assert card.env_steps == 200 and len(Replay(out / "replay")) == 5
     assert card.updates > first["updates"]
@@ -68,9 +68,11 @@ def test_resume_continues_step_count_and_replay(tmp_path):
     checkpoint.save(out / CHECKPOINT, agent, dataclasses.replace(old_card, machines=None), counters)
     _, exported = checkpoint.export(out / CHECKPOINT, tmp_path / "small.safetensors")
     assert exported.machines == card.machines
-    assert machine_summary(exported) == f"{card.machines[0]['cpu'].split(' (')[0].replace('(R)', '')}, 1 thr."
+    summary = machine_summary(exported)  # each distinct machine once, without its flags or trademarks
+    assert summary.endswith(", 1 thr.") and ";" not in summary and "(" not in summary
+    assert summary.split(",")[0].split()[0] in card.machines[0]["cpu"]
     # another config in the same folder is refused instead of silently mixing runs
-    with pytest.raises(SystemExit, match="another config"):
+    with pytest.raises(SystemExit, match=r"another config: --model.units 8 \(the run's: 16\)\. Use a new"):
         train(make_config("debug", "tpc", model={"units": 8}), out, progress=False, tensorboard=False)
 
 

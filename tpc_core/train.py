@@ -60,6 +60,18 @@ def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
     return setting(stored) == setting(wanted)
 
 
+def _differences(stored: dict[str, Any], wanted: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """``(dotted field, wanted value, stored value)`` of each setting in which two configs differ."""
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(setting(wanted)), flat(setting(stored))
+    return [(k, a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
 class Logger:
     """Metrics to ``metrics.jsonl`` and TensorBoard (``tb/``)."""
 
@@ -104,8 +116,9 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         told = None if cfg.train.precision == "auto" else cfg.train.precision
         agent, card, counters, rng = checkpoint.load(ckpt, resume=True, precision=told)
         if not _same_run(card.config, to_dict(cfg)):
-            raise SystemExit(f"{out} holds a run with another config; use a new --out or the same flags "
-                             f"(only --train.steps may change on resume)")
+            diff = ", ".join(f"--{k} {a!r} (the run's: {b!r})" for k, a, b in _differences(card.config, to_dict(cfg)))
+            raise SystemExit(f"{out} holds a run with another config: {diff}. Use a new --out or the run's own "
+                             f"values (only --train.steps may change on resume)")
         agent.cfg = cfg
         card.config = to_dict(cfg)
         # episodes written after the last checkpoint are kept: they are real experience

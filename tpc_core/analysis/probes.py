@@ -184,6 +184,8 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
         raise ValueError(f"probe settings out of range: {settings}")
     if not 0 <= settings.held_out < 1:
         raise ValueError(f"held_out must be in [0, 1), got {settings.held_out}")
+    if not 0 <= settings.depth <= MAX_DEPTH:  # load_probe refuses larger ones
+        raise ValueError(f"probe depth must be from 0 (the checkpoint's) to {MAX_DEPTH}, got {settings.depth}")
     rng = np.random.default_rng(settings.seed)
     if len(fit_idx) > settings.max_frames:
         fit_idx = np.sort(rng.choice(fit_idx, settings.max_frames, replace=False))

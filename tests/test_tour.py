@@ -20,7 +20,7 @@ from app.handlers import AppContext
 from app.jobs import TrainJobs
 from app.session import Session
 from tpc_core import checkpoint
-from tpc_core.card import Evaluation, history_from_metrics
+from tpc_core.card import Evaluation, from_metrics, history_from_metrics
 
 pytestmark = pytest.mark.filterwarnings("ignore::Warning:gradio.queueing")
 
@@ -91,6 +91,8 @@ def test_history_from_metrics_keeps_the_last_row_per_step_and_skips_junk(tmp_pat
     assert hist == {"env_steps": [1000.0, 2000.0], "bound/tpc": [2.0, 2.0], "eval/return": [None, 50.0],
                     "term/tpc": [1.0, 1.7]}
     assert history_from_metrics(tmp_path / "missing.jsonl") is None
+    assert from_metrics(log) == (hist, [{"env_steps": 0, "precision": "fp32"}])  # one read gives both
+    assert from_metrics(tmp_path / "missing.jsonl") == (None, None)
 
 
 def test_export_takes_a_missing_history_from_the_run_folder(debug_checkpoints, tmp_path):

@@ -112,20 +112,38 @@ class TrainingCard:
 MACHINE_KEYS = ("env_steps", "device", "cpu", "threads", "precision")
 
 
-def machines_from_metrics(path: str | Path) -> list[dict[str, Any]] | None:
-    """The card's ``machines``: the ``start`` events of a run's ``metrics.jsonl`` (written at every start and
-    resume, :func:`tpc_core.train.train`), each kept as :data:`MACHINE_KEYS`; ``None`` when there are none."""
+def _metric_rows(path: str | Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``metrics.jsonl`` that parse as JSON objects (a line cut by a crash mid-write is
+    skipped); none when the file is missing."""
     path = Path(path)
     if not path.is_file():
-        return None
-    out = []
+        return []
+    rows = []
     for line in path.read_text().splitlines():
         try:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(row, dict) and row.get("event") == "start":
-            out.append({k: row[k] for k in MACHINE_KEYS if k in row})
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows
+
+
+def from_metrics(path: str | Path) -> tuple[dict[str, list[float | None]] | None, list[dict[str, Any]] | None]:
+    """The card's ``history`` and ``machines`` from one read of a run's ``metrics.jsonl``
+    (:func:`history_from_metrics`, :func:`machines_from_metrics`)."""
+    rows = _metric_rows(path)
+    return _history(rows), _machines(rows)
+
+
+def machines_from_metrics(path: str | Path) -> list[dict[str, Any]] | None:
+    """The card's ``machines``: the ``start`` events of a run's ``metrics.jsonl`` (written at every start and
+    resume, :func:`tpc_core.train.train`), each kept as :data:`MACHINE_KEYS`; ``None`` when there are none."""
+    return _machines(_metric_rows(path))
+
+
+def _machines(rows: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
+    out = [{k: row[k] for k in MACHINE_KEYS if k in row} for row in rows if row.get("event") == "start"]
     return out or None
 
 
@@ -145,16 +163,13 @@ def history_from_metrics(path: str | Path) -> dict[str, list[float | None]] | No
     :data:`HISTORY_KEYS` key, one per env step (the last logged wins: a resumed run logs some steps twice), as
     columns; ``None`` when the file is missing or has no such row. Unreadable lines (a crash mid-write) are
     skipped."""
-    path = Path(path)
-    if not path.is_file():
-        return None
+    return _history(_metric_rows(path))
+
+
+def _history(rows_in: list[dict[str, Any]]) -> dict[str, list[float | None]] | None:
     rows: dict[int, dict[str, float]] = {}
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if not isinstance(row, dict) or "event" in row or not isinstance(row.get("env_steps"), int):
+    for row in rows_in:
+        if "event" in row or not isinstance(row.get("env_steps"), int):
             continue
         kept = {k: float(v) for k, v in row.items() if isinstance(v, int | float) and not isinstance(v, bool)
                 and (k.startswith(HISTORY_PREFIXES) or k in HISTORY_KEYS)}
@@ -168,3 +183,5 @@ def history_from_metrics(path: str | Path) -> dict[str, list[float | None]] | No
     for k in keys:
         out[k] = [v if (v := rows[s].get(k)) is not None and math.isfinite(v) else None for s in steps]
     return out
+
+

@@ -18,7 +18,7 @@ import torch
 from safetensors.torch import save_file
 
 from .agent import Agent
-from .card import TrainingCard, history_from_metrics, machines_from_metrics
+from .card import TrainingCard, from_metrics
 from .config import Config, from_dict, to_dict, validate
 from .files import CheckpointError, atomic_path, read_safetensors
 from .precision import RESOLVED
@@ -179,10 +179,9 @@ def export(source: str | os.PathLike, target: str | os.PathLike, exported_from: 
     agent, card, counters, _ = load(source)
     card.exported_from = str(source) if exported_from is None else exported_from
     metrics = Path(source).parent / "metrics.jsonl"
-    if card.history is None:
-        card.history = history_from_metrics(metrics)
-    if card.machines is None:
-        card.machines = machines_from_metrics(metrics)
+    history, machines = from_metrics(metrics)
+    card.history = card.history if card.history is not None else history
+    card.machines = card.machines if card.machines is not None else machines
     return save(target, agent, card, counters, optimizer=False, half=True), card
 
 

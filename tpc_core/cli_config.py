@@ -61,6 +61,19 @@ def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("
     walk(default, "", parser.add_argument_group("config"))
 
 
+def flatten(values: dict[str, Any], keep: tuple[str, ...] = (), prefix: str = "") -> dict[str, Any]:
+    """Nested dicts to dotted keys (``{"model": {"depth": 8}}`` -> ``{"model.depth": 8}``), the inverse of
+    :func:`put`; a dict at a dotted path in ``keep`` stays one value (a dict-valued field such as ``replay``)."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and path not in keep:
+            out.update(flatten(value, keep, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
 def put(tree: dict[str, Any], path: str, value: Any) -> None:
     """Set the dotted ``path`` (``"objective.scales.reward"``) in a nested dict of config changes."""
     node = tree

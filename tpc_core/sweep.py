@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cli_config import merge_dict_overrides, put
+from .cli_config import flatten, merge_dict_overrides, put
 from .config import BACKGROUND_NAMES, METHODS, PRESETS, TASKS, Config, make_config
 from .files import write_bytes
 
@@ -134,16 +134,9 @@ def _config_paths() -> dict[str, Any]:
     return out
 
 
-def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested tables to dotted keys (``{"model": {"depth": 8}}`` -> ``{"model.depth": 8}``); ``replay`` stays."""
-    out: dict[str, Any] = {}
-    for key, value in values.items():
-        path = f"{prefix}{key}"
-        if isinstance(value, dict) and path != "replay":
-            out.update(_flatten(value, path + "."))
-        else:
-            out[path] = value
-    return out
+def _flatten(values: dict[str, Any]) -> dict[str, Any]:
+    """A sweep table's nested tables to dotted keys; ``replay`` (a dict-valued field) stays one value."""
+    return flatten(values, keep=("replay",))
 
 
 def _fill(template: str, values: dict[str, Any], where: str) -> str:

@@ -23,8 +23,8 @@ import torch
 
 from . import checkpoint
 from .agent import Agent
-from .card import Evaluation, TrainingCard, history_from_metrics, machines_from_metrics
-from .cli_config import add_config_flags, merge_dict_overrides, overrides_from
+from .card import Evaluation, TrainingCard, from_metrics
+from .cli_config import add_config_flags, flatten, merge_dict_overrides, overrides_from
 from .config import METHODS, PRESETS, Config, eval_split, make_config, setting, to_dict
 from .precision import cpu_info
 from .replay import Replay
@@ -62,13 +62,7 @@ def _same_run(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
 
 def _differences(stored: dict[str, Any], wanted: dict[str, Any]) -> list[tuple[str, Any, Any]]:
     """``(dotted field, wanted value, stored value)`` of each setting in which two configs differ."""
-    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    a, b = flat(setting(wanted)), flat(setting(stored))
+    a, b = flatten(setting(wanted)), flatten(setting(stored))
     return [(k, a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
 
 
@@ -216,9 +210,9 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
 def _card(card: TrainingCard, counters: dict[str, Any], out: Path) -> TrainingCard:
     """The card with the counters so far and the history of the run's ``metrics.jsonl`` in ``out``."""
     peak = counters.get("peak_rss_gib")
+    history, machines = from_metrics(out / "metrics.jsonl")
     return dataclasses.replace(card, env_steps=counters["env_steps"], updates=counters["updates"],
-                               history=history_from_metrics(out / "metrics.jsonl") or card.history,
-                               machines=machines_from_metrics(out / "metrics.jsonl") or card.machines,
+                               history=history or card.history, machines=machines or card.machines,
                                wall_time_s=round(counters["wall_time"], 1),
                                skipped_updates=counters.get("skipped_updates", 0),
                                peak_rss_gib=round(peak, 2) if peak is not None else card.peak_rss_gib,

@@ -108,6 +108,7 @@ def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when
     again = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path)], capture_output=True, text=True,
                            timeout=120)
     assert again.returncode == 0 and "nothing to do" in again.stderr and again.stderr.count("skipped") == 4
+    assert again.stderr.count("120/120") == 4  # each skipped run's steps, from its exported card
     assert time.time() - tick < 60  # no Ray started, no run retrained
 
 

@@ -473,6 +473,17 @@ def _board_class():
     return Board
 
 
+def _exported_steps(path: Path) -> int | None:
+    """The env steps in an exported checkpoint's card (for the table), or None where it cannot be read."""
+    from .checkpoint import read_card
+    from .files import CheckpointError
+
+    try:
+        return read_card(path).env_steps
+    except (CheckpointError, OSError):
+        return None
+
+
 def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None = None,
               results: bool = True, stream=sys.stderr) -> tuple[int, int]:
     """Run every unfinished run of ``sweep`` through Ray; returns (runs exported, runs failed)."""
@@ -486,8 +497,9 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
         else:
             todo.append(s)
     table = Table(specs, stream)
-    for name in done:
-        table.update(name, {"state": "skipped", "env_steps": None})
+    for s in specs:
+        if s.name in done:
+            table.update(s.name, {"state": "skipped", "env_steps": _exported_steps(ROOT / s.export)})
     if not todo:
         table.show(force=True)
         stream.write("every run is exported already; nothing to do\n")

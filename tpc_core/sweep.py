@@ -415,7 +415,9 @@ def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
 
 # ------------------------------------------------------------------------------------------ the driver
 class Table:
-    """The live table: one line per run (state, env steps, env fps, last return, node)."""
+    """The live table: one line per run (state, env steps, env fps, last return, node). Env steps are physics
+    steps (``train.steps``); env fps is ``speed/env_fps``: frames rendered per second of collection, one per agent
+    action (``env.action_repeat`` physics steps)."""
 
     def __init__(self, specs: list[RunSpec], stream=sys.stderr):
         self.stream, self.width = stream, max(len(s.name) for s in specs)

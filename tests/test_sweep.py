@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from tpc_core import checkpoint
-from tpc_core.sweep import SweepError, load_sweep
+from tpc_core.sweep_file import SweepError, load_sweep
 
 pytestmark = pytest.mark.slow
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -243,3 +243,17 @@ def test_the_shipped_sweep_files_are_valid_and_name_the_shipped_set():
     for path in sorted((root / "sweeps").glob("*.toml")):
         assert load_sweep(path).runs, path
     assert shutil.which("unshare"), "the sweep tests run Ray inside `unshare -n` (util-linux)"
+
+
+def test_runs_start_in_file_order_then_each_grid_with_its_first_list_slowest(tmp_path):
+    body = GRID + '\n[[run]]\nname = "b"\nmethod = "dreamer"\n\n[[run]]\nname = "a"\nmethod = "tpc"\n'
+    assert [r.name for r in load_sweep(_sweep_file(tmp_path, body)).runs] == \
+        ["b", "a", "tpc_s0", "tpc_s1", "spc_s0", "spc_s1"]
+    # the shipped studies start what their claims need first, so a sweep cut short has already given each one run
+    root = Path(__file__).resolve().parent.parent
+    runs = load_sweep(root / "sweeps" / "random_online.toml").runs  # every method's seed 0 before any seed 1
+    first_second_seed = min(i for i, r in enumerate(runs) if r.config.train.seed > 0)
+    assert {r.config.method for r in runs[:first_second_seed]} == {r.config.method for r in runs}
+    runs = load_sweep(root / "sweeps" / "video_natural.toml").runs  # claim (b)'s pairs, seed by seed
+    assert [(r.config.method, r.config.train.seed, r.config.objective.scales["reward"]) for r in runs[:6]] == \
+        [(m, seed, w) for seed in (0, 1, 2) for m, w in (("tpc", 1000.0), ("dreamer", 1.0))]

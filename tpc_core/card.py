@@ -183,5 +183,3 @@ def _history(rows_in: list[dict[str, Any]]) -> dict[str, list[float | None]] | N
     for k in keys:
         out[k] = [v if (v := rows[s].get(k)) is not None and math.isfinite(v) else None for s in steps]
     return out
-
-

@@ -257,3 +257,13 @@ def test_runs_start_in_file_order_then_each_grid_with_its_first_list_slowest(tmp
     runs = load_sweep(root / "sweeps" / "video_natural.toml").runs  # claim (b)'s pairs, seed by seed
     assert [(r.config.method, r.config.train.seed, r.config.objective.scales["reward"]) for r in runs[:6]] == \
         [(m, seed, w) for seed in (0, 1, 2) for m, w in (("tpc", 1000.0), ("dreamer", 1.0))]
+
+
+def test_a_skipped_runs_steps_come_from_its_card_and_an_unreadable_export_shows_none(debug_checkpoints, tmp_path):
+    from tpc_core.sweep import _exported_steps
+
+    made = debug_checkpoints(tmp_path, ("tpc",))
+    assert _exported_steps(made["tpc"]) == checkpoint.read_card(made["tpc"]).env_steps > 0
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(b"not a checkpoint")
+    assert _exported_steps(broken) is None

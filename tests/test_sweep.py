@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -138,6 +139,10 @@ def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     size = metrics.stat().st_size
     time.sleep(3)
     assert metrics.stat().st_size == size
+    listed = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path), "--list"], capture_output=True,
+                            text=True, timeout=60).stdout
+    logged = int(re.search(r"^started (\d+)/600  long: ", listed, re.M).group(1))  # how far, before resuming
+    assert logged >= stopped_at
     res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path}")
     assert res.returncode == 0, res.stdout + res.stderr[-3000:]
     assert checkpoint.read_card(tmp_path / "ck" / "long.safetensors").env_steps == 600

@@ -328,13 +328,23 @@ def _reexec_in_loopback_namespace(argv: list[str]) -> None:
     os.execvp("unshare", ["unshare", *flags, "--", "sh", "-c", script, "sh", *inner])
 
 
+def _list_state(spec: RunSpec) -> str:
+    """``done`` (exported), ``started N/M`` (env steps its run folder logged so far) or ``todo``."""
+    if (ROOT / spec.export).exists():
+        return "done"
+    steps = _progress(ROOT / spec.out / "metrics.jsonl").get("env_steps")
+    return f"started {steps}/{spec.config.train.steps}" if isinstance(steps, int) else "todo"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m tpc_core.sweep", description=__doc__ + "\n" + sweep_file.__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, help="A sweep file (TOML), e.g. sweeps/shipped.toml.")
     p.add_argument("--address", default=None, help="An existing Ray cluster (default: RAY_ADDRESS, else a local Ray).")
     p.add_argument("--only", nargs="+", metavar="NAME", help="Only these runs.")
-    p.add_argument("--list", action="store_true", help="Print the runs, their commands and what is done; exit.")
+    p.add_argument("--list", action="store_true",
+                   help="Print the runs, their commands and how far each is (done, started N/M env steps, todo); "
+                        "exit.")
     p.add_argument("--no-results", action="store_true", help="Do not regenerate the results at the end.")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="Torch threads (= Ray CPUs) of every run, instead of the file's: e.g. the last unfinished "
@@ -364,8 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in sweep.runs:
             if args.only and r.name not in args.only:
                 continue
-            state = "done" if (ROOT / r.export).exists() else "todo"
-            print(f"{state}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
+            print(f"{_list_state(r)}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
                   + (f"  [replay: {r.replay}]" if r.replay else ""))
         return 0
     if args.loopback and not args.in_namespace:

@@ -223,8 +223,9 @@ def _figure_b(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> 
         if none is not None or label != "TPC λ4=1000":
             bars.append((label, "standard background", none))
         bars.append((label, "natural video, test clips (15 legacy clips)", video))
-    for label, video in (("TPC λ4=1000", corpus_r.get(("tpc", "video"))), ("Dreamer", corpus.get(("dreamer", "video"))),
-                         ("Dreamer λ4=1000", corpus_r.get(("dreamer", "video")))):
+    for label, video in (("TPC λ4=1000", corpus_r.get(("tpc", "video"))),
+                         ("Dreamer λ4=1000", corpus_r.get(("dreamer", "video"))),  # the paper's protocol: one weight
+                         ("TPC λ4=1", corpus.get(("tpc", "video"))), ("Dreamer", corpus.get(("dreamer", "video")))):
         bars.append((label, "natural video, source-disjoint corpus", video))
     return Shown(returns_figure(bars, "returns under a background switch: standard vs natural video",
                                 (RANDOM_RETURN, f"random actions ~{RANDOM_RETURN:g}")), None,

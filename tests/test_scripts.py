@@ -128,7 +128,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert rows["(c)"][1] == "holds" and "tpc fg 0.0100 / bg 0.0500" in rows["(c)"][0]
     assert "mean frame, no information: fg 0.0600 / bg 0.0700; probe MSE on 40 held-out frames" in rows["(c)"][0]
     d = [v for c, _, v in cl.claims(ckpts, analysis) if c.startswith("(d)") and cl.BATCH_ROW not in c]
-    assert d == ["holds", "n/a"]  # standard: 75 / 150 = 0.5; video: SPC not trained
+    assert d == ["holds", "n/a", "n/a"]  # standard: 75 / 150 = 0.5; video, legacy and corpus: SPC not trained
     assert cl.probe_claim(tmp_path / "missing.json") == ("not measured yet", "n/a")
     errors["dreamer"] = (0.005, 0.01)
     _write_analysis(analysis, errors)
@@ -197,14 +197,17 @@ def test_mode_action_compares_both_modes_on_the_same_episodes(tmp_path):
 
 
 def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path):
-    """(b) on the source-disjoint corpus (against Dreamer at 1 and at 1000, and TPC's generalisation), (c) on the
-    online models' probes, (e) only TPC performs on the random background, (f) the separately learned reward."""
+    """(b) on the source-disjoint corpus (TPC against Dreamer at one reward weight, 1000 and 1, and TPC's
+    generalisation), (c) on the online models' probes, (d) SPC against TPC at 1000, (e) only TPC performs on the
+    random background, (f) the separately learned reward."""
     cl, ev = scripts("claims"), scripts("evaluate_checkpoints")
     ckpts = tmp_path / "checkpoints"
     corpus = {"negatives": "batch", "clips": "natural"}
     _ship(ckpts / "video_natural", "tpc_v", "tpc", "video", 200.0, reward=1000.0, **corpus)
+    _ship(ckpts / "video_natural", "dreamer_v_r1000", "dreamer", "video", 100.0, reward=1000.0, **corpus)
+    _ship(ckpts / "video_natural", "spc_v_r1000", "spc", "video", 150.0, reward=1000.0, **corpus)
+    _ship(ckpts / "video_natural", "tpc_v1", "tpc", "video", 110.0, **corpus)
     _ship(ckpts / "video_natural", "dreamer_v", "dreamer", "video", 100.0, **corpus)
-    _ship(ckpts / "video_natural", "dreamer_v_r1000", "dreamer", "video", 180.0, reward=1000.0, **corpus)
     _ship(ckpts, "tpc_video_legacy", "tpc", "video", 50.0, reward=1000.0)  # legacy clips: not a corpus run
     _ship(ckpts / "random_online", "tpc_r", "tpc", "random", 150.0, **corpus)
     _ship(ckpts / "random_online", "spc_r", "spc", "random", 80.0, **corpus)
@@ -222,10 +225,14 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
                       "baseline": {"foreground": 0.06, "background": 0.05}}}}))
     rows = {c: (t, v) for c, t, v in cl.claims(ckpts, tmp_path / "none.json", results=results, quality=quality)}
     corpus_rows = [(t, v) for c, (t, v) in rows.items() if c.startswith("(b) corpus")]
+    # both at 1000 (the paper's protocol): 200 / 100; both at 1: 110 / 100, short of 1.2
     assert corpus_rows[0] == ("tpc 200.0 (n=1, 10 episodes each); dreamer 100.0 (n=1, 1 episode each); ratio 2.00",
                               "holds")
-    assert corpus_rows[1][1] == "does not hold" and "ratio 1.11" in corpus_rows[1][0]  # 200 / 180
+    assert corpus_rows[1][1] == "does not hold" and "tpc 110.0" in corpus_rows[1][0]
+    assert "ratio 1.10" in corpus_rows[1][0]
     assert corpus_rows[2][1] == "holds" and "ratio 0.80" in corpus_rows[2][0]  # 200 / 250 >= 0.75
+    d = next(v for c, v in rows.items() if c.startswith("(d) corpus"))
+    assert d == ("spc 150.0 (n=1, 1 episode each); tpc 200.0 (n=1, 10 episodes each); ratio 0.75", "holds")
     online_c = next(v for c, v in rows.items() if c.startswith("(c) random, trained online"))
     assert online_c[1] == "holds" and "tpc fg 0.0100 / bg 0.0500 (n=1)" in online_c[0] and "90%" in online_c[0]
     e = next(v for c, v in rows.items() if c.startswith("(e)"))

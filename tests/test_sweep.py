@@ -259,9 +259,9 @@ def test_runs_start_in_file_order_then_each_grid_with_its_first_list_slowest(tmp
     runs = load_sweep(root / "sweeps" / "random_online.toml").runs  # every method's seed 0 before any seed 1
     first_second_seed = min(i for i, r in enumerate(runs) if r.config.train.seed > 0)
     assert {r.config.method for r in runs[:first_second_seed]} == {r.config.method for r in runs}
-    runs = load_sweep(root / "sweeps" / "video_natural.toml").runs  # claim (b)'s pairs, seed by seed
+    runs = load_sweep(root / "sweeps" / "video_natural.toml").runs  # claim (b)'s pairs at one weight, seed by seed
     assert [(r.config.method, r.config.train.seed, r.config.objective.scales["reward"]) for r in runs[:6]] == \
-        [(m, seed, w) for seed in (0, 1, 2) for m, w in (("tpc", 1000.0), ("dreamer", 1.0))]
+        [(m, seed, 1000.0) for seed in (0, 1, 2) for m in ("tpc", "dreamer")]
 
 
 def test_a_skipped_runs_steps_come_from_its_card_and_an_unreadable_export_shows_none(debug_checkpoints, tmp_path):

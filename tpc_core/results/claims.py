@@ -5,8 +5,9 @@
 
 (a) standard background: TPC's return within 20% of Dreamer's at the same budget;
 (b) natural video: TPC's return above Dreamer's by a clear margin (at least 20% higher, evaluated on the
-    test clips), with TPC's reward weight lambda4 = 1 (Dreamer's) and with the paper's lambda4 = 1000 for
-    cartpole in that setting (``PAPER_VIDEO_REWARD``);
+    test clips), both at the paper's reward weight for cartpole in that setting, lambda4 = 1000
+    (``PAPER_VIDEO_REWARD``; appendix A.2: "we additionally tune the weight lambda4 of the reward loss ... for
+    both Dreamer and TPC. In each control task they share the same reward coefficient"), and both at 1;
 (c) random background: TPC's probe reconstructs the agent better than the background (foreground error below
     background error) and Dreamer's shows the opposite, from ``python -m tpc_core.analyze`` on the three
     random-background world models (its ``analysis.json``);
@@ -20,9 +21,10 @@
 
 Rows of (b) and (e) marked "corpus" use the runs trained on the source-disjoint natural-video corpus
 (``env.clips = natural``: ``checkpoints/video_natural/``, ``checkpoints/random_online/``); the others the runs on
-the 15 legacy clips. The corpus rows of (b) add Dreamer with its reward weight raised to 1000 as TPC's, and the
-generalisation target: TPC's test-split return at least 75% of its train-split return (``evaluate_checkpoints.py
---splits train test``). Claim (c) on the online random-background models reads ``assets/probes/
+the 15 legacy clips (where only TPC was trained at 1000: that row compares it with Dreamer at 1, which is not
+the paper's protocol). The corpus rows of (b) add the generalisation target: TPC's test-split return at least
+75% of its train-split return (``evaluate_checkpoints.py --splits train test``); (d) on the corpus compares SPC
+and TPC at lambda4 = 1000. Claim (c) on the online random-background models reads ``assets/probes/
 quality_cartpole_random.json`` (``scripts/fit_probes.py``).
 
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
@@ -199,18 +201,15 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
         rows.append((label, text, "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
     paper_tpc = returns["paper_video"].get(("tpc", "video"))
     for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
-                       (f"(b) the same, TPC with the paper's lambda4 = {PAPER_VIDEO_REWARD:g} (Dreamer's reward "
-                        "weight 1)", paper_tpc)):
+                       (f"(b) the same, TPC at lambda4 = {PAPER_VIDEO_REWARD:g} against Dreamer at 1 (the paper "
+                        "gives both 1000)", paper_tpc)):
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
-    # (b) on the source-disjoint corpus, TPC at the paper's lambda4 against Dreamer at 1 and at 1000
-    tpc_c = returns["corpus_r1000"].get(("tpc", "video"))
-    for label, dreamer in (("(b) corpus (source-disjoint test clips): TPC (lambda4 = 1000) above Dreamer by >= 20%",
-                            returns["corpus"].get(("dreamer", "video"))),
-                           ("(b) corpus: the same against Dreamer with its reward weight raised to 1000",
-                            returns["corpus_r1000"].get(("dreamer", "video")))):
-        text, r = _ratio_claim({("tpc", "video"): tpc_c or [], ("dreamer", "video"): dreamer or []}, "video",
-                               "tpc", "dreamer")
+    # (b) on the source-disjoint corpus: TPC and Dreamer at one reward weight, the paper's and the default
+    for label, setting in ((f"(b) corpus (source-disjoint test clips): TPC above Dreamer by >= 20%, both at the "
+                            f"paper's lambda4 = {PAPER_VIDEO_REWARD:g}", "corpus_r1000"),
+                           ("(b) corpus: the same, both at lambda4 = 1", "corpus")):
+        text, r = _ratio_claim(returns[setting], "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
     split_runs = {s: returns[f"corpus_r1000_{s}"].get(("tpc", "video")) for s in ("test", "train")}
     text, r = _ratio_claim({("test", "video"): split_runs["test"] or [], ("train", "video"): split_runs["train"] or []},
@@ -222,7 +221,9 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                  "opposite", *probe_claim(analysis)))
     rows.append(("(c) random, trained online: the same", *online_probe_claim(quality)))
     for label, bg, source in (("(d) standard: SPC below 80% of TPC", "none", runs), (f"(d) {BATCH_ROW}", "none", batch),
-                              ("(d) natural video: SPC below 80% of TPC", "video", runs)):
+                              ("(d) natural video: SPC below 80% of TPC", "video", runs),
+                              (f"(d) corpus: the same, both at lambda4 = {PAPER_VIDEO_REWARD:g}", "video",
+                               returns["corpus_r1000"])):
         text, r = _ratio_claim(source, bg, "spc", "tpc")
         tpc = source.get(("tpc", bg))
         learns = bool(tpc) and _mean(tpc) >= learned

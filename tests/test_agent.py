@@ -140,6 +140,24 @@ def test_act_returns_bounded_actions_and_recurrent_state():
     assert not torch.equal(latent2.deter, fresh.deter)  # the recurrent state carries the past
 
 
+def test_acting_uses_clean_codes_unless_act_smoothing_asks_for_the_authors_noise():
+    obs = torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8)
+    for act_smoothing in (False, True):
+        torch.manual_seed(0)
+        agent = Agent(make_config("debug", "tpc", behavior={"act_smoothing": act_smoothing}), 2, device="cpu")
+        _, state, first = agent.act(obs)
+        _, _, latent = agent.act(obs, state)
+        noise = latent.feed - latent.code  # what the actor sees beyond the encoder's code
+        if act_smoothing:  # the prior std of the step, drawn afresh: N(0, sg(sigma_t^2)) per dimension
+            assert noise.abs().min() > 0 and 0.3 < (noise / latent.prior_std).std() < 3
+        else:
+            assert torch.equal(latent.feed, latent.code) and torch.equal(first.feed, first.code)
+    torch.manual_seed(0)  # no smoothing in the model (the ablation): nothing to add
+    agent = Agent(make_config("debug", "tpc_no_smoothing", behavior={"act_smoothing": True}), 2, device="cpu")
+    _, _, latent = agent.act(obs)
+    assert torch.equal(latent.feed, latent.code)
+
+
 def test_actor_entropy_bonus_is_added_to_every_return_and_pulls_a_saturated_actor_back():
     returns, entropy = torch.randn(5, 7), torch.randn(5, 7)
     # 5 steps of return 1 and -log pi 2 at eta 0.1: each sequence's objective is 5 x 1.2

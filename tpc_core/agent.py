@@ -267,10 +267,13 @@ class Agent(nn.Module):
     @torch.no_grad()
     def observe_step(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor], sample: bool = True
                      ) -> Latent:
-        """Filter one observation (N, H, W, 3) uint8 given ``(previous latent, previous action)``."""
+        """Filter one observation (N, H, W, 3) uint8 given ``(previous latent, previous action)``: clean codes
+        (the paper smooths the dynamics during training only), or with the smoothing noise where the model has it
+        and ``behavior.act_smoothing`` asks for it (the authors' code)."""
         prev, prev_action = state
         obs_in = self.wm.obs_input(self.wm.embed(preprocess(obs.to(self.device))))
-        return self.wm.rssm.obs_step(prev, prev_action, obs_in, sample=sample, smooth=False)
+        smooth = None if self.cfg.behavior.act_smoothing else False  # None: the model's own smoothing setting
+        return self.wm.rssm.obs_step(prev, prev_action, obs_in, sample=sample, smooth=smooth)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor] | None = None, explore: bool = False

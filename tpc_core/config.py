@@ -103,6 +103,9 @@ class BehaviorConfig:
                            "of the pre-squash mean: deterministic and cheap, the median of the squashed Normal, "
                            "not its mode) | samples (the authors' and Dreamer's code: the likeliest of 100 "
                            "samples, an approximation of the mode).")
+    act_smoothing: bool = _f(False, "Authors' code: the dynamics-smoothing noise (sec. 3.3) also on the codes "
+                                    "the agent acts from while collecting and evaluating; the paper adds it "
+                                    "during training only.")
     actor_entropy: float = _f(0.0, "Not in the paper (DreamerV2's actor entropy bonus): eta in "
                                    "-(V_lambda + eta * H[pi]), H estimated by -log pi(a) of the imagined action.")
 

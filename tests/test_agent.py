@@ -258,6 +258,18 @@ def test_mode_from_samples_is_the_likeliest_draw_and_differs_from_tanh_mean_at_a
         actor.mode(feat, "median")
 
 
+def test_imagination_starts_from_the_configured_number_of_posterior_states(fake_batch, monkeypatch):
+    cfg = make_config("debug", "tpc", behavior={"start_states": 5})  # of the batch's 4 x 8 = 32
+    agent = Agent(cfg, 1, device="cpu")
+    seen = []
+    real = agent.imagine_returns
+    monkeypatch.setattr(agent, "imagine_returns", lambda start: seen.append(start.deter.shape) or real(start))
+    agent.train_step(fake_batch(cfg))
+    assert seen == [torch.Size([5, cfg.model.deter_dim])]
+    # the paper preset: 2,500 of its 250 x 50 batch, as the authors' code (the paper is silent)
+    assert make_config("paper", "tpc").behavior.start_states == 2500 == 50 * 50
+
+
 def test_behavior_mode_is_validated_and_the_paper_preset_uses_samples():
     assert make_config("cpu", "tpc").behavior.mode == "tanh"
     assert make_config("paper", "tpc").behavior.mode == "samples"

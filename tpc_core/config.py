@@ -181,9 +181,12 @@ def _paper() -> Config:
     """Every hyperparameter as published (appendix A); needs a GPU (one update ~19 s on 2 CPU cores).
 
     1M env steps, the length of the paper's curves and of the authors' config (the appendix's table says 2M);
-    the mode action approximated from samples, as the authors' code executes it."""
+    where the paper is silent, the authors' code: the mode action approximated from samples, and imagination
+    from 2,500 start states (theirs: the first 50 sequences x 50 steps of the 250 x 50 batch; here 2,500 drawn
+    from it at random; Dreamer's 50 x 50 batch is exactly that many)."""
     # precision auto: fp32 on CUDA, as published
-    return Config(preset="paper", env=EnvConfig(clips="natural"), behavior=BehaviorConfig(mode="samples"),
+    return Config(preset="paper", env=EnvConfig(clips="natural"),
+                  behavior=BehaviorConfig(mode="samples", start_states=2500),
                   train=TrainConfig(steps=1_000_000, precision="auto"))
 
 

@@ -241,15 +241,13 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
 
     specs = [s for s in sweep.runs if not only or s.name in only]
     todo, done = [], set()
+    table = Table(specs, stream)
     for s in specs:
         if (ROOT / s.export).exists():
             done.add(s.name)
+            table.update(s.name, {"state": "skipped", "env_steps": _exported_steps(ROOT / s.export)})
         else:
             todo.append(s)
-    table = Table(specs, stream)
-    for s in specs:
-        if s.name in done:
-            table.update(s.name, {"state": "skipped", "env_steps": _exported_steps(ROOT / s.export)})
     if not todo:
         table.show(force=True)
         stream.write("every run is exported already; nothing to do\n")

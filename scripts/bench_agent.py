@@ -3,7 +3,7 @@
     python scripts/bench_agent.py                       # cpu preset: auto vs fp32 vs bf16-conv, tpc and dreamer
     python scripts/bench_agent.py --methods tpc --precisions fp32 fp32-cl bf16-conv auto --repeats 5
     python scripts/bench_agent.py --methods tpc --precisions auto --profile 15      # top ops of one update
-    python scripts/bench_agent.py --methods tpc --precisions auto --compile none observe   # torch.compile
+    python scripts/bench_agent.py --methods tpc --precisions auto --compile none observe imagine   # torch.compile
     python scripts/bench_agent.py --methods tpc --precisions auto --shapes 32x32 64x16   # batch shapes
     python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
 
@@ -26,7 +26,7 @@ from tpc_core.agent import Agent, frozen
 from tpc_core.config import NEGATIVES, make_config
 from tpc_core.precision import PRECISIONS, cpu_info, matmul_gflops, resolve
 
-COMPILE = ("none", "observe")
+COMPILE = ("none", "observe", "imagine", "both")
 
 
 def fake_batch(cfg, action_dim: int) -> dict[str, torch.Tensor]:
@@ -56,8 +56,10 @@ def build(preset: str, method: str, precision: str, device: str, shape: tuple[in
     cfg = make_config(preset, method, train=train, objective=objective)
     torch.manual_seed(0)
     agent = Agent(cfg, 1)
-    if compile == "observe":  # the RSSM's filtering loop as one inductor graph (forward and backward)
+    if compile in ("observe", "both"):  # the RSSM's filtering loop as one inductor graph (forward and backward)
         agent.wm.rssm.observe = torch.compile(agent.wm.rssm.observe, dynamic=False)
+    if compile in ("imagine", "both"):  # the H imagined steps, the actor, reward and value heads and the returns
+        agent.imagine_returns = torch.compile(agent.imagine_returns, dynamic=False)
     batch = {k: v.to(agent.device) for k, v in fake_batch(cfg, 1).items()}
     tick = time.perf_counter()
     for _ in range(2):
@@ -127,7 +129,8 @@ def main() -> None:
                    help="InfoNCE candidate sets (objective.negatives) to time side by side, for the methods "
                         "with InfoNCE terms (default: the preset's).")
     p.add_argument("--compile", nargs="+", choices=COMPILE, default=["none"],
-                   help="torch.compile variants to time side by side (observe: the RSSM filtering loop); the "
+                   help="torch.compile variants to time side by side (observe: the RSSM filtering loop; imagine: "
+                        "imagination and its returns; both); the "
                         "warm-up column then includes the compile time.")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="Print the N ops with the most self CPU time (torch.profiler) for each row.")

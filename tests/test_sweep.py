@@ -113,6 +113,30 @@ def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when
     assert time.time() - tick < 60  # no Ray started, no run retrained
 
 
+def _log_span(log: Path) -> tuple[int, int]:
+    """Seconds of the day at which a run's sweep log says its training started and exited."""
+    stamps: dict[str, int] = {}
+    for hh, mm, ss, kind in re.findall(r"^\[sweep (\d\d):(\d\d):(\d\d)\] (\$|exit)", log.read_text(), re.M):
+        stamps.setdefault(kind, int(hh) * 3600 + int(mm) * 60 + int(ss))
+    return stamps["$"], stamps["exit"]
+
+
+def test_cpus_caps_the_local_ray_so_runs_train_one_after_another(tmp_path):
+    path = _sweep_file(tmp_path, GRID.replace('["tpc", "spc"]', '["tpc"]'))
+    res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path} --cpus 1 --no-results")
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    assert "sweep s: 2 of 2 runs exported" in res.stdout
+    (a_start, a_end), (b_start, b_end) = sorted(_log_span(tmp_path / "runs" / f"tpc_s{i}.log") for i in (0, 1))
+    assert a_start <= a_end <= b_start <= b_end  # the second started after the first exited: never side by side
+    for bad, message in ((["--cpus", "0"], "--cpus must be >= 1, got 0"),
+                         (["--cpus", "1", "--threads", "2"], "takes 2 threads (Ray CPUs) but --cpus 1 offers fewer"),
+                         (["--cpus", "1", "--address", "127.0.0.1:1"], "--cpus sizes the local Ray")):
+        (tmp_path / "ck" / "tpc_s1.safetensors").unlink(missing_ok=True)  # so that a run is left to start
+        res = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path), *bad], capture_output=True,
+                             text=True, timeout=120)
+        assert res.returncode == 2 and message in res.stderr, res.stderr[-2000:]
+
+
 def test_a_run_killed_mid_way_resumes_when_the_sweep_is_restarted(tmp_path):
     path = _sweep_file(tmp_path, '[[run]]\nname = "long"\npreset = "debug"\nsteps = 600\n')
     metrics = tmp_path / "runs" / "long" / "metrics.jsonl"

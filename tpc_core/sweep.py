@@ -3,6 +3,7 @@
     python -m tpc_core.sweep sweeps/shipped.toml                 # the embedded local Ray
     python -m tpc_core.sweep sweeps/shipped.toml --list          # the runs and what is done; nothing runs
     python -m tpc_core.sweep sweeps/shipped.toml --only tpc_cartpole_none_s0
+    python -m tpc_core.sweep sweeps/shipped.toml --cpus 1        # one run at a time, one core left free
     python -m tpc_core.sweep sweeps/shipped.toml --address 10.0.0.1:6379   # an existing cluster (or RAY_ADDRESS)
     python -m tpc_core.sweep sweeps/shipped.toml --loopback      # local Ray in a loopback-only network namespace
 
@@ -136,6 +137,7 @@ def execute(spec: RunSpec, root: str, board: Any = None, poll_s: float = 3.0) ->
                     proc.terminate()
                     proc.wait(timeout=30)
             result["rc"] = proc.returncode
+            note(f"exit {proc.returncode}")
             if proc.returncode != 0:
                 report(state="failed", **_progress(out / "metrics.jsonl"))
                 return result
@@ -235,8 +237,11 @@ def _exported_steps(path: Path) -> int | None:
 
 
 def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None = None,
-              results: bool = True, stream=sys.stderr) -> tuple[int, int]:
-    """Run every unfinished run of ``sweep`` through Ray; returns (runs exported, runs failed)."""
+              results: bool = True, stream=sys.stderr, cpus: int | None = None) -> tuple[int, int]:
+    """Run every unfinished run of ``sweep`` through Ray; returns (runs exported, runs failed).
+
+    ``cpus`` caps the CPUs of the embedded local Ray (default: every core), so at most ``cpus // threads`` runs
+    train at once; it cannot be combined with a cluster's ``address`` (each node there declares its own)."""
     import ray
 
     specs = [s for s in sweep.runs if not only or s.name in only]
@@ -253,7 +258,13 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
         stream.write("every run is exported already; nothing to do\n")
         return len(done), 0
     address = address or os.environ.get("RAY_ADDRESS") or None
-    ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+    if cpus is not None and address is not None:
+        raise SweepError(f"--cpus sizes the local Ray; a cluster ({address}) has the CPUs its nodes declare "
+                         "(ray start --num-cpus N on each)")
+    if cpus is not None and (wide := max(todo, key=lambda s: s.threads)).threads > cpus:
+        raise SweepError(f"run {wide.name} takes {wide.threads} threads (Ray CPUs) but --cpus {cpus} offers "
+                         "fewer; it would never start")
+    ray.init(address=address, num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
     failed = exported = 0
     try:
@@ -348,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Torch threads (= Ray CPUs) of every run, instead of the file's: e.g. the last unfinished "
                         "run of a sweep on all the cores. A resumed run takes the new value (results do not depend "
                         "on it).")
+    p.add_argument("--cpus", type=int, default=None, metavar="N",
+                   help="CPUs the local Ray offers (default: every core): at most N / threads runs at once, e.g. "
+                        "one run beside other work on this machine. Not with --address.")
     p.add_argument("--loopback", action="store_true",
                    help="Start the local Ray inside a network namespace with only the loopback (unshare -n): for "
                         "machines whose only reachable address is the loopback.")
@@ -359,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.cpus is not None and args.cpus < 1:
+        parser.error(f"--cpus must be >= 1, got {args.cpus}")
     try:
         sweep = load_sweep(args.file, args.threads)
     except SweepError as e:
@@ -382,7 +398,9 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, interrupt)  # so that Ray shuts down (and its runs stop) on a plain kill too
     try:
-        done, failed = run_sweep(sweep, args.address, args.only, results=not args.no_results)
+        done, failed = run_sweep(sweep, args.address, args.only, results=not args.no_results, cpus=args.cpus)
+    except SweepError as e:
+        parser.error(str(e))
     except KeyboardInterrupt:
         print(f"sweep {sweep.name} interrupted; the same command resumes every unfinished run", file=sys.stderr)
         return 130

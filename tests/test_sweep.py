@@ -4,6 +4,7 @@ machine both take runs; a bad sweep file is a clear error before anything runs."
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -296,3 +297,26 @@ def test_a_skipped_runs_steps_come_from_its_card_and_an_unreadable_export_shows_
     broken = tmp_path / "broken.safetensors"
     broken.write_bytes(b"not a checkpoint")
     assert _exported_steps(broken) is None
+
+
+def test_the_live_table_extrapolates_each_running_runs_time_left_from_the_steps_it_saw(tmp_path):
+    from tpc_core.sweep import Table
+
+    path = _sweep_file(tmp_path, GRID)
+    specs = load_sweep(path).runs  # debug preset: 120 env steps each
+    table = Table(specs, stream=io.StringIO())
+    a, b = specs[0].name, specs[1].name
+    assert table.eta(a) == "-"  # queued
+    table.update(a, {"state": "running", "env_steps": 0}, now=1000.0)
+    table.update(a, {"state": "running", "env_steps": 0}, now=1030.0)  # no new steps: no rate yet
+    assert table.eta(a) == "-"
+    table.update(a, {"state": "running", "env_steps": 30}, now=1060.0)  # 30 steps in the 60 s since first seen
+    assert table.eta(a) == "3m"  # 90 steps left at 0.5 steps/s
+    table.update(a, {"state": "running", "env_steps": 30}, now=1090.0)  # a stale report changes nothing
+    assert table.eta(a) == "3m"
+    table.update(b, {"state": "running", "env_steps": 20}, now=0.0)  # resumed at 20: the rate counts from there
+    table.update(b, {"state": "running", "env_steps": 21}, now=3600.0)
+    assert table.eta(b) == "99h00m"
+    table.update(a, {"state": "done"})
+    assert table.eta(a) == "-" and " eta " in table.render().splitlines()[0]
+    assert table.render().splitlines()[2].split()[-1] == "99h00m"  # b's row ends with its time left

@@ -12,7 +12,7 @@ methods, tasks, backgrounds, values: the config's own validation) before any run
 ``python -m tpc_core.train ... --out <runs_dir>/<name>`` in a Ray task: it resumes from its folder, a finished
 export is skipped, a failed run is reported with its log and the others go on. Finished runs come back to the
 driver as compact checkpoints (so a cluster needs no shared filesystem; every node needs the project at the
-same path). A live table shows each run's state, env steps, env fps and last return.
+same path). A live table shows each run's state, env steps, env fps, last return and time left.
 """
 
 from __future__ import annotations
@@ -165,9 +165,10 @@ def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
 
 # ------------------------------------------------------------------------------------------ the driver
 class Table:
-    """The live table: one line per run (state, env steps, env fps, last return, node). Env steps are physics
-    steps (``train.steps``); env fps is ``speed/env_fps``: frames rendered per second of collection, one per agent
-    action (``env.action_repeat`` physics steps)."""
+    """The live table: one line per run (state, env steps, env fps, last return, time left, node). Env steps are
+    physics steps (``train.steps``); env fps is ``speed/env_fps``: frames rendered per second of collection, one per
+    agent action (``env.action_repeat`` physics steps); the time left extrapolates the env steps per second of wall
+    time since this sweep first saw the run progress (collection, updates and evaluations together)."""
 
     def __init__(self, specs: list[RunSpec], stream=sys.stderr):
         self.stream, self.width = stream, max(len(s.name) for s in specs)
@@ -175,20 +176,38 @@ class Table:
                                                 for s in specs}
         self.tty = stream.isatty()
         self.last_print, self.lines = 0.0, 0
+        self.first_seen: dict[str, tuple[float, int]] = {}  # (time, env steps) of a run's first progress report
 
-    def update(self, name: str, fields: dict[str, Any]) -> None:
-        self.rows[name].update({k: v for k, v in fields.items() if v is not None})
+    def update(self, name: str, fields: dict[str, Any], now: float | None = None) -> None:
+        row = self.rows[name]
+        row.update({k: v for k, v in fields.items() if v is not None})
+        steps = fields.get("env_steps")
+        if row["state"] == "running" and isinstance(steps, int) and row.get("seen", (0, None))[1] != steps:
+            now = time.time() if now is None else now  # when the run's steps last changed
+            self.first_seen.setdefault(name, (now, steps))
+            row["seen"] = (now, steps)
+
+    def eta(self, name: str) -> str:
+        """Time left at the env-step rate seen since this sweep first saw the run progress ("-" before that)."""
+        row, first = self.rows[name], self.first_seen.get(name)
+        if row["state"] != "running" or first is None or "seen" not in row:
+            return "-"
+        (t0, s0), (t1, s1) = first, row["seen"]
+        if s1 <= s0 or t1 <= t0:
+            return "-"
+        minutes = round((row["steps"] - s1) / ((s1 - s0) / (t1 - t0)) / 60)
+        return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
 
     def render(self) -> str:
         head = (f"{'run':{self.width}s}  {'state':9s} {'env steps':>15s} {'env fps':>7s} {'return':>7s} "
-                f"{'node':8s}")
+                f"{'eta':>6s} {'node':8s}")
         out = [head]
         for name, r in self.rows.items():
             steps = f"{r.get('env_steps') or 0}/{r['steps']}"
             fps = f"{r['fps']:.0f}" if isinstance(r.get("fps"), (int, float)) else "-"
             ret = f"{r['return']:.1f}" if isinstance(r.get("return"), (int, float)) else "-"
             out.append(f"{name:{self.width}s}  {r['state']:9s} {steps:>15s} {fps:>7s} {ret:>7s} "
-                       f"{r.get('node', ''):8s}")
+                       f"{self.eta(name):>6s} {r.get('node', ''):8s}")
         return "\n".join(out)
 
     def show(self, force: bool = False) -> None:

@@ -114,18 +114,22 @@ def default_single(infos: list[CheckpointInfo]) -> str | None:
 
 
 def default_trio(infos: list[CheckpointInfo], background: str | None = None) -> list[str]:
-    """One checkpoint per method of TRIO (agents trained online before world-model-only ones, top level before
-    sub-folders, then most trained first) on the task of the first match, trained under the same background
-    where one is (``background``, else the first match's): the Probes tab asks for ``random``, where the
-    models show what TPC, SPC and Dreamer keep of the agent and of the background."""
+    """One checkpoint per method of TRIO on the task of the first match, trained under the same background where
+    one is (``background``, else the first match's), and in one regime where it can: agents trained online, or
+    world models trained on fixed episodes, whichever covers more of TRIO there (ties: online); then top level
+    before sub-folders, most trained first. The Probes tab asks for ``random``, where the models show what TPC,
+    SPC and Dreamer keep of the agent and of the background."""
     ranked = sorted(infos, key=lambda i: (background is not None and i.background != background,
                                           _trio_rank(i.method), i.world_model_only, _in_subfolder(i),
                                           -i.env_steps))
     if not ranked:
         return []
     task, background = ranked[0].task, background or ranked[0].background
+    same = [i for i in ranked if i.task == task and i.background == background and i.method in TRIO]
+    regime = max((False, True), key=lambda wm: (len({i.method for i in same if i.world_model_only == wm}), not wm))
     picked: dict[str, str] = {}
-    for info in sorted(ranked, key=lambda i: i.background != background):  # stable: keeps the ranking
+    # stable sorts: keep the ranking within the background, then the regime
+    for info in sorted(ranked, key=lambda i: (i.background != background, i.world_model_only != regime)):
         if info.task == task and info.method not in picked:
             picked[info.method] = info.path
     return [picked[m] for m in sorted(picked, key=_trio_rank)][:3]

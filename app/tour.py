@@ -192,6 +192,16 @@ def _picks(infos: Sequence[CheckpointInfo], methods: Sequence[str], background: 
     return [p.path for p in found if p is not None][:3]
 
 
+def _random_trio(infos: Sequence[CheckpointInfo]) -> list[str]:
+    """TPC, SPC and Dreamer under the random background, all of one regime: the agents trained online, or the
+    world models trained on fixed episodes while those cover more of the three (one regime per comparison)."""
+    online, fixed = (_picks(infos, ("tpc", "spc", "dreamer"), "random", online=o) for o in (True, False))
+    trio = online if len(online) >= len(fixed) else fixed
+    if not trio:
+        raise AppError("no checkpoint trained under the random background is listed")
+    return trio
+
+
 @dataclass
 class Shown:
     """What a step shows: a Plotly figure or an image, a status line under it, and the verdict."""
@@ -233,10 +243,7 @@ def _figure_b(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> 
 
 
 def _figure_c(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> Shown:
-    trio = _picks(infos, ("tpc", "spc", "dreamer"), "random", online=True) or \
-        _picks(infos, ("tpc", "spc", "dreamer"), "random")
-    if not trio:
-        raise AppError("no checkpoint trained under the random background is listed")
+    trio = _random_trio(infos)
     picture, status = probes(trio)
     return Shown(None, picture, status, "")
 
@@ -342,11 +349,7 @@ def settings(catalog: Catalog, key: Any) -> dict[str, Any]:
         out.update({"latents-checkpoints": trio, "latents-background": "video", "latents-split": "test",
                     "latents-color": "time"})
     elif step.key == "c":
-        trio = _picks(infos, ("tpc", "spc", "dreamer"), "random", online=True) or \
-            _picks(infos, ("tpc", "spc", "dreamer"), "random")
-        if not trio:
-            raise AppError("no checkpoint trained under the random background is listed")
-        out.update({"probes-checkpoints": trio, "probes-background": "random", "probes-seed": 0,
+        out.update({"probes-checkpoints": _random_trio(infos), "probes-background": "random", "probes-seed": 0,
                     "probes-steps": TOUR_PROBE_STEPS})
     elif step.key == "d":
         trio = _picks(infos, ("tpc", "spc", "unstable_tpc"), "none") or _picks(infos, ("tpc", "spc"), "video")

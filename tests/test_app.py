@@ -98,6 +98,9 @@ def test_defaults_prefer_the_top_level_then_tpc(ctx):
               for w in random_wms]
     assert sorted(h.default_trio([*wm_only, *online], background=h.PROBE_BACKGROUND)) == sorted(
         o.path for o in online)
+    # ... but one regime per view: while only some methods are trained online, the world models stay together
+    assert sorted(h.default_trio([*wm_only, online[0]], background=h.PROBE_BACKGROUND)) == sorted(
+        w.path for w in wm_only)
     # without a background, the trio keeps the first pick's where it can (no mixed-background comparison)
     mixed = [tpc, *(w for w in random_wms if w.method != "tpc"), *(i for i in others if i.method == "dreamer")]
     trio = h.default_trio(mixed)

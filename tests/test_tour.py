@@ -276,3 +276,20 @@ def test_the_rollout_of_step_e_says_when_it_is_a_stand_in(folder, tmp_path):
     values = tour.settings(Catalog(only), "e")
     assert values["rollout-checkpoint"].endswith("debug_tpc.safetensors")
     assert "No TPC agent trained online under the random background" in values["note"]
+
+
+def test_the_random_background_comparison_keeps_one_training_regime(ctx):
+    """Step (c) compares agents trained online while they cover as many of TPC, SPC and Dreamer as the world
+    models trained on fixed episodes; one online TPC alone does not displace the three world models."""
+    base = list({i.method: i for i in ctx.catalog.checkpoints() if i.method in ("tpc", "spc", "dreamer")}.values())
+    assert len(base) == 3
+    fixed = [dataclasses.replace(i, name=f"{i.method}_wm", path=f"{i.method}_wm.safetensors", background="random",
+                                 world_model_only=True) for i in base]
+    online = [dataclasses.replace(i, name=f"random_online/{i.method}", path=f"random_online/{i.method}.safetensors",
+                                  background="random", world_model_only=False) for i in base]
+    tpc_online = [o for o in online if o.method == "tpc"]
+    assert sorted(tour._random_trio([*fixed, *tpc_online])) == sorted(f.path for f in fixed)
+    assert sorted(tour._random_trio([*fixed, *online])) == sorted(o.path for o in online)
+    assert tour._random_trio(tpc_online) == [tpc_online[0].path]
+    with pytest.raises(AppError, match="no checkpoint trained under the random background"):
+        tour._random_trio([dataclasses.replace(i, background="none") for i in base])

@@ -83,6 +83,14 @@ class CheckpointInfo:
         return self.eval_returns[-1][1] if self.eval_returns and not self.world_model_only else None
 
 
+def world_models_cover_more(infos: Iterable[CheckpointInfo], methods: Iterable[str]) -> bool:
+    """The training regime a comparison of ``methods`` keeps: True (world models trained on fixed episodes) when
+    those cover more of the methods than the agents trained online, else False (ties: online)."""
+    infos, methods = list(infos), set(methods)
+    return max((False, True), key=lambda wm: (len({i.method for i in infos if i.world_model_only == wm
+                                                   and i.method in methods}), not wm))
+
+
 def info_from_card(path: Path, card: TrainingCard, name: str) -> CheckpointInfo:
     cfg = card.config
     scales = cfg.get("objective", {}).get("scales", {})

@@ -21,7 +21,7 @@ import gradio as gr
 import numpy as np
 
 from app import curves, figures, tour, video
-from app.catalog import AppError, Catalog, CheckpointInfo, as_list, check_choice, check_int
+from app.catalog import AppError, Catalog, CheckpointInfo, as_list, check_choice, check_int, world_models_cover_more
 from app.jobs import TrainJobs
 from app.session import MAX_STEPS, Session
 from app.viewer3d import COLOR_MODES, LatentViewer
@@ -126,7 +126,7 @@ def default_trio(infos: list[CheckpointInfo], background: str | None = None) -> 
         return []
     task, background = ranked[0].task, background or ranked[0].background
     same = [i for i in ranked if i.task == task and i.background == background and i.method in TRIO]
-    regime = max((False, True), key=lambda wm: (len({i.method for i in same if i.world_model_only == wm}), not wm))
+    regime = world_models_cover_more(same, TRIO)
     picked: dict[str, str] = {}
     # stable sorts: keep the ranking within the background, then the regime
     for info in sorted(ranked, key=lambda i: (i.background != background, i.world_model_only != regime)):

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import plotly.graph_objects as go
 
-from app.catalog import AppError, Catalog, CheckpointInfo
+from app.catalog import AppError, Catalog, CheckpointInfo, world_models_cover_more
 from app.curves import theory, theory_summary
 from app.figures import _style
 from tpc_core.results import claims as claims_mod
@@ -194,9 +194,11 @@ def _picks(infos: Sequence[CheckpointInfo], methods: Sequence[str], background: 
 
 def _random_trio(infos: Sequence[CheckpointInfo]) -> list[str]:
     """TPC, SPC and Dreamer under the random background, all of one regime: the agents trained online, or the
-    world models trained on fixed episodes while those cover more of the three (one regime per comparison)."""
-    online, fixed = (_picks(infos, ("tpc", "spc", "dreamer"), "random", online=o) for o in (True, False))
-    trio = online if len(online) >= len(fixed) else fixed
+    world models trained on fixed episodes while those cover more of the three (one regime per comparison,
+    chosen as the app's Probes tab chooses it)."""
+    methods = ("tpc", "spc", "dreamer")
+    random = [i for i in infos if i.background == "random"]
+    trio = _picks(random, methods, "random", online=not world_models_cover_more(random, methods))
     if not trio:
         raise AppError("no checkpoint trained under the random background is listed")
     return trio

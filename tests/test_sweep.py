@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from tpc_core import checkpoint
+from tpc_core.analysis.cache import checkpoint_hash
 from tpc_core.sweep_file import SweepError, load_sweep
 
 pytestmark = pytest.mark.slow
@@ -112,6 +113,38 @@ def test_a_debug_sweep_of_four_runs_exports_four_checkpoints_and_is_skipped_when
     assert again.returncode == 0 and "nothing to do" in again.stderr and again.stderr.count("skipped") == 4
     assert again.stderr.count("120/120") == 4  # each skipped run's steps, from its exported card
     assert time.time() - tick < 60  # no Ray started, no run retrained
+
+
+def test_a_sweep_evaluates_each_final_policy_and_evaluates_again_what_is_missing(tmp_path):
+    evals = tmp_path / "evaluation.json"
+    path = _sweep_file(tmp_path, '[[run]]\nname = "r"\npreset = "debug"\nbackground = "random"\n')
+    path.write_text(path.read_text().replace("[sweep]\n", f'[sweep]\nevaluate = 2\nevaluations = "{evals}"\n'))
+    res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path} --cpus 1")
+    assert res.returncode == 0, res.stdout + res.stderr[-3000:]
+    export = tmp_path / "ck" / "r.safetensors"
+    entry = json.loads(evals.read_text())[str(export)]
+    assert entry["sha256"] == checkpoint_hash(export) and entry["episodes"] == 2
+    assert set(entry["splits"]) == {"train", "test"} and entry["split"] == "test"  # random: both clip splits
+    assert all(len(v["returns"]) == 2 for v in entry["splits"].values())
+    assert "evaluated r: " in res.stderr and "evaluating the final policy" in (tmp_path / "runs" / "r.log").read_text()
+    listed = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path), "--list"], capture_output=True,
+                            text=True, timeout=60).stdout
+    assert listed.startswith("done  r: ")
+    # the evaluation lost (or made with fewer episodes): the next sweep evaluates it again, without training
+    evals.write_text(json.dumps({str(export): {**entry, "episodes": 1}}))
+    listed = subprocess.run([sys.executable, "-m", "tpc_core.sweep", str(path), "--list"], capture_output=True,
+                            text=True, timeout=60).stdout
+    assert listed.startswith("exported, not evaluated  r: ")
+    mtime = export.stat().st_mtime_ns
+    res = _in_netns(f"{sys.executable} -m tpc_core.sweep {path} --cpus 1")
+    assert res.returncode == 0 and "evaluated r: " in res.stderr, res.stdout + res.stderr[-3000:]
+    again = json.loads(evals.read_text())[str(export)]
+    assert again["episodes"] == 2 and again["splits"] == entry["splits"]  # the same seeds: the same returns
+    assert export.stat().st_mtime_ns == mtime  # not retrained, not exported again
+    bad = _sweep_file(tmp_path, '[[run]]\nname = "r"\npreset = "debug"\n', name="bad.toml")
+    bad.write_text(bad.read_text().replace("[sweep]\n", "[sweep]\nevaluate = -1\n"))
+    with pytest.raises(SweepError, match="evaluate must be a whole number of episodes >= 0"):
+        load_sweep(bad)
 
 
 def _log_span(log: Path) -> tuple[int, int]:

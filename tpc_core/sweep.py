@@ -30,7 +30,9 @@ from pathlib import Path
 from typing import Any
 
 from . import sweep_file
+from .config import CLIP_BACKGROUNDS
 from .files import write_bytes
+from .results import evaluation
 from .sweep_file import ROOT, RunSpec, Sweep, SweepError, load_sweep
 
 
@@ -92,9 +94,23 @@ def _prepare_replay(spec: RunSpec, root: Path, log) -> None:
                 shutil.copy2(f, replay / f.name)
 
 
-def execute(spec: RunSpec, root: str, board: Any = None, poll_s: float = 3.0) -> dict[str, Any]:
-    """Train ``spec`` as ``python -m tpc_core.train`` in its run folder (resuming), export it compactly, and
-    return ``{name, rc, log, node, host, card, export (bytes)}``. Progress goes to ``board`` (a Ray actor)."""
+def evaluate_export(data: bytes, episodes: int, threads: int) -> dict[str, Any]:
+    """The final policy's evaluation of an exported checkpoint's bytes (a Ray task where the run is already
+    exported; :func:`execute` calls it after training): ``{evaluation}`` or ``{error}``."""
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        return {"evaluation": evaluation.evaluate_bytes(data, episodes)}
+    except Exception as e:  # reported by the driver; the export stands
+        return {"error": f"{type(e).__name__}: {e}"}
+
+
+def execute(spec: RunSpec, root: str, board: Any = None, poll_s: float = 3.0, evaluate: int = 0) -> dict[str, Any]:
+    """Train ``spec`` as ``python -m tpc_core.train`` in its run folder (resuming), export it compactly, evaluate
+    the final policy over ``evaluate`` episodes (0: not), and return ``{name, rc, log, node, host, card, export
+    (bytes), evaluation}`` (``evaluation_error`` instead where it failed). Progress goes to ``board`` (a Ray
+    actor)."""
     import socket
 
     root_p = Path(root)
@@ -142,6 +158,14 @@ def execute(spec: RunSpec, root: str, board: Any = None, poll_s: float = 3.0) ->
                 report(state="failed", **_progress(out / "metrics.jsonl"))
                 return result
             result["card"], result["export"] = _export_bytes(out / "checkpoint.safetensors")
+            if evaluate and not result["card"].get("world_model_only"):  # a world model alone has no policy
+                report(state="evaluating", **_progress(out / "metrics.jsonl"))
+                note(f"evaluating the final policy over {evaluate} episodes")
+                got = evaluate_export(result["export"], evaluate, spec.threads)
+                result["evaluation"] = got.get("evaluation")
+                if "error" in got:
+                    result["evaluation_error"] = got["error"]
+                note(f"evaluation: {_evaluation_text(got)}")
             report(state="done", **_progress(out / "metrics.jsonl"))
         except Exception as e:  # a failed run is reported, never raised: the other runs go on
             note(f"failed: {type(e).__name__}: {e}")
@@ -149,6 +173,14 @@ def execute(spec: RunSpec, root: str, board: Any = None, poll_s: float = 3.0) ->
             result["error"] = f"{type(e).__name__}: {e}"
             report(state="failed")
     return result
+
+
+def _evaluation_text(got: dict[str, Any]) -> str:
+    if "error" in got:
+        return f"FAILED: {got['error']}"
+    e = got["evaluation"]
+    return ", ".join(f"{split} {v['mean']:.1f} +- {v['std']:.1f}" for split, v in e["splits"].items()) + \
+        f" over {e['episodes']} episodes ({e['seconds']:.0f} s)"
 
 
 def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:
@@ -264,34 +296,55 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
     import ray
 
     specs = [s for s in sweep.runs if not only or s.name in only]
-    todo, done = [], set()
+    todo, unevaluated, done = [], [], set()
     table = Table(specs, stream)
+    evaluations = ROOT / sweep.evaluations
     for s in specs:
         if (ROOT / s.export).exists():
             done.add(s.name)
             table.update(s.name, {"state": "skipped", "env_steps": _exported_steps(ROOT / s.export)})
+            if sweep.evaluate and not _evaluated(ROOT / s.export, evaluations, sweep.evaluate):
+                unevaluated.append(s)
         else:
             todo.append(s)
-    if not todo:
+    if not todo and not unevaluated:
         table.show(force=True)
-        stream.write("every run is exported already; nothing to do\n")
+        stream.write("every run is exported" + (" and evaluated" if sweep.evaluate else "") +
+                     " already; nothing to do\n")
         return len(done), 0
     address = address or os.environ.get("RAY_ADDRESS") or None
     if cpus is not None and address is not None:
         raise SweepError(f"--cpus sizes the local Ray; a cluster ({address}) has the CPUs its nodes declare "
                          "(ray start --num-cpus N on each)")
-    if cpus is not None and (wide := max(todo, key=lambda s: s.threads)).threads > cpus:
+    if cpus is not None and (wide := max(todo + unevaluated, key=lambda s: s.threads)).threads > cpus:
         raise SweepError(f"run {wide.name} takes {wide.threads} threads (Ray CPUs) but --cpus {cpus} offers "
                          "fewer; it would never start")
     ray.init(address=address, num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
-    failed = exported = 0
+    failed = exported = evaluated = 0
+
+    def store(s: RunSpec, got: dict[str, Any]) -> bool:
+        """Record a finished evaluation; False (and a message) where it failed."""
+        if got.get("evaluation") is None:
+            stream.write(f"FAILED evaluation of {s.name}: {got.get('error') or got.get('evaluation_error')}; "
+                         f"log: {sweep.runs_dir}/{s.name}.log (the sweep started again evaluates it)\n")
+            return False
+        evaluation.record(ROOT / s.export, got["evaluation"], evaluations)
+        stream.write(f"evaluated {s.name}: {_evaluation_text(got)} -> {sweep.evaluations}\n")
+        return True
+
     try:
         board = _board_class().remote()
         task = ray.remote(execute)
         pending = {s.name: s for s in todo}
         futures: dict[Any, RunSpec] = {}
-        while pending or futures:
+        evaluating: dict[Any, RunSpec] = {}
+        for s in unevaluated:  # exported by an earlier sweep, not (or not fully) evaluated
+            ref = ray.remote(evaluate_export).options(num_cpus=s.threads, max_retries=0).remote(
+                (ROOT / s.export).read_bytes(), sweep.evaluate, s.threads)
+            evaluating[ref] = s
+            table.update(s.name, {"state": "evaluating"})
+        while pending or futures or evaluating:
             for name, s in list(pending.items()):
                 blocked = [a for a in s.after if a not in done]
                 if any(table.rows.get(a, {}).get("state") == "failed" for a in blocked) or \
@@ -302,14 +355,26 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                     failed += 1
                     del pending[name]
                 elif not blocked:
-                    futures[task.options(num_cpus=s.threads, max_retries=0).remote(s, str(ROOT), board)] = s
+                    futures[task.options(num_cpus=s.threads, max_retries=0).remote(
+                        s, str(ROOT), board, evaluate=sweep.evaluate)] = s
                     table.update(name, {"state": "submitted"})
                     del pending[name]
-            ready, _ = ray.wait(list(futures), num_returns=1, timeout=2.0)
+            ready, _ = ray.wait([*futures, *evaluating], num_returns=1, timeout=2.0)
             for name, fields in ray.get(board.snapshot.remote()).items():
                 if table.rows[name]["state"] not in ("done", "failed"):
                     table.update(name, fields)
-            for ref in ready:
+            for ref in [r for r in ready if r in evaluating]:
+                s = evaluating.pop(ref)
+                try:
+                    got = ray.get(ref)
+                except Exception as e:  # the task itself died
+                    got = {"error": repr(e)}
+                ok = store(s, got)
+                evaluated += ok
+                failed += not ok
+                table.update(s.name, {"state": "done" if ok else "failed"})
+                table.show(force=True)
+            for ref in [r for r in ready if r in futures]:
                 s = futures.pop(ref)
                 try:
                     res = ray.get(ref)
@@ -324,23 +389,42 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                     write_bytes(ROOT / s.export, res["export"])
                     done.add(s.name)
                     exported += 1
-                    table.update(s.name, {"state": "done"})
                     stream.write(f"done {s.name} -> {s.export} (node {res['node'][:8]} on {res['host']})\n")
+                    ok = not sweep.evaluate or res["card"].get("world_model_only") or store(s, res)
+                    evaluated += sweep.evaluate > 0 and ok
+                    failed += not ok
+                    table.update(s.name, {"state": "done" if ok else "failed"})
                 table.show(force=True)
             table.show()
     finally:
         ray.shutdown()
     table.show(force=True)
-    if results and sweep.results and exported:
+    if results and sweep.results and (exported or evaluated):
         regenerate_results(sweep, stream)
     return len(done), failed
+
+
+def _evaluated(export: Path, out: Path, episodes: int) -> bool:
+    """Whether ``out`` holds a current evaluation of ``export`` over at least ``episodes`` episodes, on both clip
+    splits for the backgrounds that have them (a world model trained alone has no policy: nothing to evaluate)."""
+    from .checkpoint import CheckpointError, read_card
+
+    try:
+        if read_card(export).world_model_only:
+            return True
+    except CheckpointError:
+        return True  # unreadable: the table says so; evaluating it would fail the same way
+    entry = evaluation.current(evaluation.load_results(out), export)
+    if entry is None or entry.get("episodes", 0) < episodes:
+        return False
+    return entry["background"] not in CLIP_BACKGROUNDS or {"train", "test"} <= set(entry.get("splits", {}))
 
 
 def regenerate_results(sweep: Sweep, stream=sys.stderr) -> None:
     """Rewrite the results table and the claims in ``sweep.results`` from the exported checkpoints' cards."""
     for script in ("table", "claims"):
         cmd = [sys.executable, "-m", f"tpc_core.results.{script}", "--checkpoints", str(ROOT / sweep.export_dir),
-               "--readme", str(ROOT / sweep.results)]
+               "--readme", str(ROOT / sweep.results), "--evaluation", str(ROOT / sweep.evaluations)]
         res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         status = "regenerated" if res.returncode == 0 else f"FAILED (exit {res.returncode}): {res.stderr[-500:]}"
         stream.write(f"{script} -> {sweep.results}: {status}\n")
@@ -356,9 +440,12 @@ def _reexec_in_loopback_namespace(argv: list[str]) -> None:
     os.execvp("unshare", ["unshare", *flags, "--", "sh", "-c", script, "sh", *inner])
 
 
-def _list_state(spec: RunSpec) -> str:
-    """``done`` (exported), ``started N/M`` (env steps its run folder logged so far) or ``todo``."""
+def _list_state(spec: RunSpec, sweep: Sweep) -> str:
+    """``done`` (exported, and evaluated where the sweep evaluates), ``exported, not evaluated``, ``started N/M``
+    (env steps its run folder logged so far) or ``todo``."""
     if (ROOT / spec.export).exists():
+        if sweep.evaluate and not _evaluated(ROOT / spec.export, ROOT / sweep.evaluations, sweep.evaluate):
+            return "exported, not evaluated"
         return "done"
     steps = _progress(ROOT / spec.out / "metrics.jsonl").get("env_steps")
     return f"started {steps}/{spec.config.train.steps}" if isinstance(steps, int) else "todo"
@@ -407,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in sweep.runs:
             if args.only and r.name not in args.only:
                 continue
-            print(f"{_list_state(r)}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
+            print(f"{_list_state(r, sweep)}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
                   + (f"  [replay: {r.replay}]" if r.replay else ""))
         return 0
     if args.loopback and not args.in_namespace:

@@ -8,6 +8,8 @@ A sweep file::
     export_dir = "checkpoints"     # finished runs: <export_dir>/<name>.safetensors (compact, act-only)
     threads = 1                    # torch threads of one run = the Ray CPUs it takes
     results = "docs/RESULTS.md"    # optional: regenerate the results table and claims there at the end
+    evaluate = 10                  # optional: evaluate each final policy over 10 episodes (each clip split)
+    evaluations = "assets/evaluation.json"  # where those evaluations go (the default)
 
     [defaults]                     # every run starts from these
     preset = "cpu"
@@ -59,7 +61,7 @@ RUN_KEYS = ("name", "preset", "method", "task", "background", "seed", "steps", "
 #: Shortcuts of ``python -m tpc_core.train`` for config fields.
 SHORTCUTS = {"task": "env.task", "background": "env.background", "seed": "train.seed", "steps": "train.steps"}
 REPLAY_KEYS = {"policy", "background", "episodes", "random_episodes", "updates", "seed"}
-SWEEP_KEYS = {"name", "runs_dir", "export_dir", "threads", "results"}
+SWEEP_KEYS = {"name", "runs_dir", "export_dir", "threads", "results", "evaluate", "evaluations"}
 
 
 class SweepError(ValueError):
@@ -100,6 +102,9 @@ class Sweep:
     export_dir: str
     results: str | None
     runs: list[RunSpec] = field(default_factory=list)
+    #: episodes of each final policy's evaluation once exported (0: none), into ``evaluations``
+    evaluate: int = 0
+    evaluations: str = "assets/evaluation.json"
 
 
 def _config_paths() -> dict[str, Any]:
@@ -235,7 +240,11 @@ def load_sweep(path: str | os.PathLike, threads: int | None = None) -> Sweep:
     if bad:
         raise SweepError(f"{path}: unknown [sweep] fields {sorted(bad)}; valid: {sorted(SWEEP_KEYS)}")
     sweep = Sweep(path, head.get("name", path.stem), head.get("runs_dir", f"runs/{path.stem}"),
-                  head.get("export_dir", f"checkpoints/{path.stem}"), head.get("results"))
+                  head.get("export_dir", f"checkpoints/{path.stem}"), head.get("results"),
+                  evaluate=head.get("evaluate", 0), evaluations=head.get("evaluations", "assets/evaluation.json"))
+    if not isinstance(sweep.evaluate, int) or isinstance(sweep.evaluate, bool) or sweep.evaluate < 0:
+        raise SweepError(f"{path}: [sweep] evaluate must be a whole number of episodes >= 0 (0: no evaluation), "
+                         f"got {sweep.evaluate!r}")
     file_threads = head.get("threads", 1)
     defaults = _flatten(data.get("defaults", {}))
     entries: list[tuple[str, dict[str, Any]]] = []

@@ -14,19 +14,27 @@ has changed, or that used other settings, is recomputed; the others are kept.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
 
 from ..analysis.cache import checkpoint_hash
 from ..card import TrainingCard
-from ..checkpoint import load_agent
+from ..checkpoint import load_agent, read_card
+from ..config import CLIP_BACKGROUNDS
 from ..evaluation import evaluate_returns
+from ..files import write_text
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "assets" / "evaluation.json"
+#: Seed of the evaluation environments (far from the training seeds).
+SEED = 10_000
 
 
 #: Sub-folders of checkpoints/ whose runs claims.py compares (besides the top level).
@@ -80,11 +88,40 @@ def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits
             "seconds": round(time.perf_counter() - tick, 1)}
 
 
+def evaluate_bytes(data: bytes, episodes: int, seed: int = SEED) -> dict:
+    """:func:`evaluate` of a checkpoint held in memory (a sweep's export, before or wherever it is written), on
+    both clip splits for the backgrounds that have them. The entry's sha256 is that of ``data``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "checkpoint.safetensors"
+        path.write_bytes(data)
+        background = read_card(path).background
+        return evaluate(path, episodes, seed, progress=False,
+                        splits=("train", "test") if background in CLIP_BACKGROUNDS else ())
+
+
+@contextlib.contextmanager
+def _locked(out: Path) -> Iterator[dict[str, dict]]:
+    """The stored results, read and rewritten under an exclusive lock (two sweeps, or a sweep and this script,
+    may record at once), atomically."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.with_name(out.name + ".lock").open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        results = load_results(out)
+        yield results
+        write_text(out, json.dumps(dict(sorted(results.items())), indent=1) + "\n")
+
+
+def record(path: Path, entry: dict, out: Path = RESULTS) -> None:
+    """Store ``entry`` as the result of checkpoint ``path`` in ``out``, keeping every other entry."""
+    with _locked(out) as results:
+        results[key_of(path)] = entry
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", nargs="*", type=Path, help="Default: the comparable shipped checkpoints.")
     p.add_argument("--episodes", type=int, default=10, help="Evaluation episodes per checkpoint.")
-    p.add_argument("--seed", type=int, default=10_000, help="Seed of the evaluation environments.")
+    p.add_argument("--seed", type=int, default=SEED, help="Seed of the evaluation environments.")
     p.add_argument("--out", type=Path, default=RESULTS, help="The results JSON (updated in place).")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads.")
     p.add_argument("--splits", nargs="+", default=[], choices=["train", "test"],
@@ -106,9 +143,7 @@ def main() -> None:
             print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
             continue
         entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits))
-        results[key_of(path)] = entry
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(dict(sorted(results.items())), indent=1) + "\n")  # after each: resumable
+        record(path, entry, args.out)  # after each: resumable
         others = "".join(f"; {k} split {v['mean']:.1f} +- {v['std']:.1f}" for k, v in entry["splits"].items()
                          if k != entry["split"])
         print(f"{key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} over {args.episodes} episodes "

@@ -65,9 +65,11 @@ def main() -> None:
     p.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints")
     p.add_argument("--readme", type=Path, default=ROOT / "docs" / "RESULTS.md",
                    help="The markdown file whose results block is rewritten.")
+    p.add_argument("--evaluation", type=Path, default=RESULTS,
+                   help="The final policies' evaluations (scripts/evaluate_checkpoints.py).")
     p.add_argument("--print", action="store_true", help="Print the table instead of rewriting README.")
     args = p.parse_args()
-    text = table(args.checkpoints)
+    text = table(args.checkpoints, load_results(args.evaluation))
     if args.print:
         print(text)
         return

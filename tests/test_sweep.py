@@ -332,6 +332,29 @@ def test_a_skipped_runs_steps_come_from_its_card_and_an_unreadable_export_shows_
     assert _exported_steps(broken) is None
 
 
+def test_results_regenerate_over_the_whole_checkpoints_folder_when_a_sweep_exports_into_a_sub_folder(
+        debug_checkpoints, tmp_path):
+    from tpc_core.sweep import regenerate_results, results_folder
+
+    top = tmp_path / "checkpoints"
+    debug_checkpoints(top, ("tpc",))
+    debug_checkpoints(top / "random_online", ("dreamer",))
+    page = tmp_path / "RESULTS.md"
+    page.write_text("# r\n<!-- results:begin -->\nSTALE\n<!-- results:end -->\n<!-- claims:begin -->\nSTALE\n"
+                    "<!-- claims:end -->\n")
+    path = _sweep_file(tmp_path, '[[run]]\nname = "x"\npreset = "debug"\n')
+    path.write_text(path.read_text().replace(f'"{tmp_path}/ck"', f'"{top}/random_online"')
+                    .replace("[sweep]\n", f'[sweep]\nresults = "{page}"\nevaluations = "{tmp_path}/e.json"\n'))
+    sweep = load_sweep(path)
+    assert results_folder(sweep.export_dir) == top and results_folder(str(tmp_path / "ck")) == tmp_path / "ck"
+    log = io.StringIO()
+    regenerate_results(sweep, log)
+    assert log.getvalue().count("regenerated") == 2, log.getvalue()
+    text = page.read_text()
+    assert "| `debug_tpc.safetensors` |" in text and "| `random_online/debug_dreamer.safetensors` |" in text
+    assert "STALE" not in text and "| (a) standard: TPC within 20% of Dreamer |" in text
+
+
 def test_the_live_table_extrapolates_each_running_runs_time_left_from_the_steps_it_saw(tmp_path):
     from tpc_core.sweep import Table
 

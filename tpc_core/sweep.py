@@ -373,6 +373,8 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                 evaluated += ok
                 failed += not ok
                 table.update(s.name, {"state": "done" if ok else "failed"})
+                if ok and results and sweep.results:
+                    regenerate_results(sweep, stream)
                 table.show(force=True)
             for ref in [r for r in ready if r in futures]:
                 s = futures.pop(ref)
@@ -394,13 +396,13 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                     evaluated += sweep.evaluate > 0 and ok
                     failed += not ok
                     table.update(s.name, {"state": "done" if ok else "failed"})
+                    if results and sweep.results:  # as each run lands: a long sweep's page stays current
+                        regenerate_results(sweep, stream)
                 table.show(force=True)
             table.show()
     finally:
         ray.shutdown()
     table.show(force=True)
-    if results and sweep.results and (exported or evaluated):
-        regenerate_results(sweep, stream)
     return len(done), failed
 
 
@@ -420,11 +422,21 @@ def _evaluated(export: Path, out: Path, episodes: int) -> bool:
     return entry["background"] not in CLIP_BACKGROUNDS or {"train", "test"} <= set(entry.get("splits", {}))
 
 
+def results_folder(export_dir: str) -> Path:
+    """The folder that the results table and the claims cover: the ``checkpoints/`` folder holding
+    ``export_dir`` (a sweep that exports into checkpoints/random_online/ rewrites the whole table, not a table of
+    its own runs alone), else ``export_dir`` itself."""
+    path = (ROOT / export_dir).resolve()
+    return next((f for f in (path, *path.parents) if f.name == "checkpoints"), path)
+
+
 def regenerate_results(sweep: Sweep, stream=sys.stderr) -> None:
-    """Rewrite the results table and the claims in ``sweep.results`` from the exported checkpoints' cards."""
+    """Rewrite the results table and the claims in ``sweep.results`` from the checkpoints' cards and the stored
+    evaluations (:func:`results_folder`)."""
     for script in ("table", "claims"):
-        cmd = [sys.executable, "-m", f"tpc_core.results.{script}", "--checkpoints", str(ROOT / sweep.export_dir),
-               "--readme", str(ROOT / sweep.results), "--evaluation", str(ROOT / sweep.evaluations)]
+        cmd = [sys.executable, "-m", f"tpc_core.results.{script}",
+               "--checkpoints", str(results_folder(sweep.export_dir)), "--readme", str(ROOT / sweep.results),
+               "--evaluation", str(ROOT / sweep.evaluations)]
         res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         status = "regenerated" if res.returncode == 0 else f"FAILED (exit {res.returncode}): {res.stderr[-500:]}"
         stream.write(f"{script} -> {sweep.results}: {status}\n")
@@ -460,7 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true",
                    help="Print the runs, their commands and how far each is (done, started N/M env steps, todo); "
                         "exit.")
-    p.add_argument("--no-results", action="store_true", help="Do not regenerate the results at the end.")
+    p.add_argument("--no-results", action="store_true",
+                   help="Do not regenerate the results table and claims as runs land.")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="Torch threads (= Ray CPUs) of every run, instead of the file's: e.g. the last unfinished "
                         "run of a sweep on all the cores. A resumed run takes the new value (results do not depend "

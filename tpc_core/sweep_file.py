@@ -7,7 +7,7 @@ A sweep file::
     runs_dir = "runs/shipped"      # run folders: <runs_dir>/<name>/ (relative to the project root)
     export_dir = "checkpoints"     # finished runs: <export_dir>/<name>.safetensors (compact, act-only)
     threads = 1                    # torch threads of one run = the Ray CPUs it takes
-    results = "docs/RESULTS.md"    # optional: regenerate the results table and claims there at the end
+    results = "docs/RESULTS.md"    # optional: regenerate the results table and claims there as runs land
     evaluate = 10                  # optional: evaluate each final policy over 10 episodes (each clip split)
     evaluations = "assets/evaluation.json"  # where those evaluations go (the default)
 

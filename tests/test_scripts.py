@@ -69,12 +69,13 @@ def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
 
 
 def _ship(folder: Path, name: str, method: str, background: str, final: float, reward: float = 1.0,
-          provenance: dict | None = None, negatives: str = "step", clips: str | None = None) -> None:
+          provenance: dict | None = None, negatives: str = "step", clips: str | None = None,
+          task: str = "cartpole_swingup") -> None:
     cfg = make_config("debug", method)
     agent = Agent(cfg, 1)
     objective = {"name": cfg.objective.name, "scales": {"reward": reward}, "negatives": negatives}
     config = {"objective": objective, **({"env": {"clips": clips}} if clips else {})}
-    card = {"method": method, "task": "cartpole_swingup", "background": background, "seed": 0,
+    card = {"method": method, "task": task, "background": background, "seed": 0,
             "eval": [{"env_steps": 100_000, "return_mean": final}],
             "config": config, "replay_provenance": provenance}
     checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
@@ -119,7 +120,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
                       "does not hold"),
                      ("spc 120.0 (n=1, 1 episode each); tpc 240.0 (n=1, 1 episode each); ratio 0.50", "holds")]
     rows = {claim[:3]: (text, verdict) for claim, text, verdict in every
-            if not any(k in claim for k in ("lambda4", cl.BATCH_ROW, "corpus", "online"))}
+            if not any(k in claim for k in ("lambda4", cl.BATCH_ROW, "corpus", "online", "cheetah"))}
     assert rows["(a)"] == ("tpc 150.0 +- 50.0 (n=2, 1 episode each); dreamer 160.0 (n=1, 1 episode each); "
                            "ratio 0.94", "holds")
     assert rows["(b)"][1] == "does not hold"  # 130 / 120 = 1.08 < 1.2
@@ -134,6 +135,22 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     _write_analysis(analysis, errors)
     assert cl.probe_claim(analysis)[1] == "does not hold"
     assert "| (a) standard" in cl.table(cl.claims(ckpts, analysis))
+    # cheetah_run (checkpoints/cheetah/): its own rows of (a) and (b), never mixed into cartpole's
+    cheetah = [r for r in every if "cheetah_run" in r[0]]
+    assert [v for _, _, v in cheetah] == ["n/a"] * 3
+    for name, method, bg, final, reward in (("tpc_c", "tpc", "none", 90.0, 1.0),
+                                            ("dreamer_c", "dreamer", "none", 150.0, 1.0),
+                                            ("tpc_cv", "tpc", "video", 88.0, 100.0),
+                                            ("dreamer_cv", "dreamer", "video", 10.0, 100.0)):
+        _ship(ckpts / "cheetah", name, method, bg, final, reward=reward, negatives="batch", clips="natural",
+              task="cheetah_run")
+    every = cl.claims(ckpts, analysis)
+    cheetah = {c: (t, v) for c, t, v in every if "cheetah_run" in c}
+    assert cheetah["(a) cheetah_run: TPC within 20% of Dreamer"] == (
+        "tpc 90.0 (n=1, 1 episode each); dreamer 150.0 (n=1, 1 episode each); ratio 0.60", "does not hold")
+    assert cheetah["(b) cheetah_run corpus: TPC above Dreamer by >= 20%, both at the paper's lambda4 = 100"] == (
+        "tpc 88.0 (n=1, 1 episode each); dreamer 10.0 (n=1, 1 episode each); ratio 8.80", "holds")
+    assert next(r for r in every if r[0].startswith("(a) standard"))[1:] == rows["(a)"]  # cartpole's: unchanged
 
     # a many-episode evaluation of the very file replaces the card's one episode; a stale one is ignored
     ev = scripts("evaluate_checkpoints")

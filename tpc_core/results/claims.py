@@ -27,6 +27,9 @@ the paper's protocol). The corpus rows of (b) add the generalisation target: TPC
 and TPC at lambda4 = 1000. Claim (c) on the online random-background models reads ``assets/probes/
 quality_cartpole_random.json`` (``scripts/fit_probes.py``).
 
+The cheetah_run rows (``checkpoints/cheetah/``, ``sweeps/cheetah.toml``; one seed per method) repeat (a) on the
+standard background and (b) on the corpus with both methods at the paper's lambda4 for that task, 100.
+
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
 (``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
 averaged over seeds (n = seeds); runs are the cards of
@@ -55,6 +58,7 @@ ROOT = Path(__file__).resolve().parents[2]
 WITHIN = 0.2  # (a): |TPC / Dreamer - 1| <= WITHIN
 MARGIN = 0.2  # (b): TPC / Dreamer - 1 >= MARGIN;  (d): SPC / TPC <= 1 - MARGIN and TPC learns
 PAPER_VIDEO_REWARD = 1000.0  # the paper's lambda4 for cartpole swingup on natural backgrounds (appendix)
+CHEETAH_VIDEO_REWARD = 100.0  # and for cheetah run (1000 only for cartpole swingup and cup catch)
 ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
 PROBE_QUALITY = ROOT / "assets" / "probes" / "quality_cartpole_random.json"
 GENERALISES = 0.75  # (b) corpus: TPC's test-split return >= GENERALISES x its train-split return
@@ -178,6 +182,12 @@ SETTINGS: dict[str, dict] = {
     "corpus_r1000": {"reward_scale": PAPER_VIDEO_REWARD, **CORPUS},
     "corpus_r1000_test": {"reward_scale": PAPER_VIDEO_REWARD, "split": "test", **CORPUS},
     "corpus_r1000_train": {"reward_scale": PAPER_VIDEO_REWARD, "split": "train", **CORPUS},
+    # cheetah_run (``sweeps/cheetah.toml``, ``checkpoints/cheetah/``): standard background at lambda4 = 1, the corpus
+    # at the paper's 100
+    "cheetah": {"task": "cheetah_run", **CORPUS},
+    "cheetah_r100": {"task": "cheetah_run", "reward_scale": CHEETAH_VIDEO_REWARD, **CORPUS},
+    "cheetah_r100_test": {"task": "cheetah_run", "reward_scale": CHEETAH_VIDEO_REWARD, "split": "test", **CORPUS},
+    "cheetah_r100_train": {"task": "cheetah_run", "reward_scale": CHEETAH_VIDEO_REWARD, "split": "train", **CORPUS},
 }
 
 
@@ -211,12 +221,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                            ("(b) corpus: the same, both at lambda4 = 1", "corpus")):
         text, r = _ratio_claim(returns[setting], "video", "tpc", "dreamer")
         rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
-    split_runs = {s: returns[f"corpus_r1000_{s}"].get(("tpc", "video")) for s in ("test", "train")}
-    text, r = _ratio_claim({("test", "video"): split_runs["test"] or [], ("train", "video"): split_runs["train"] or []},
-                           "video", "test", "train")
-    rows.append((f"(b) corpus: TPC's test-split return >= {GENERALISES:.0%} of its train-split return",
-                 f"TPC lambda4 = 1000, {text}",
-                 "n/a" if r is None else "holds" if r >= GENERALISES else "does not hold"))
+    rows.append(_generalises("(b) corpus", returns, "corpus_r1000", PAPER_VIDEO_REWARD))
     rows.append(("(c) random (world models trained model-only): TPC probe fg error < bg error, Dreamer's the "
                  "opposite", *probe_claim(analysis)))
     rows.append(("(c) random, trained online: the same", *online_probe_claim(quality)))
@@ -242,7 +247,26 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     rows.append((f"(f) random: TPC with the reward learned on detached codes above {learned:.0f}",
                  f"tpc_separate_reward {_stat(separate)}; tpc {_stat(online.get(('tpc', 'random')))}",
                  "n/a" if not separate else "holds" if _mean(separate) >= learned else "does not hold"))
+    # cheetah_run: the same claims (a) and (b) on a second task, one seed per method
+    text, r = _ratio_claim(returns["cheetah"], "none", "tpc", "dreamer")
+    rows.append(("(a) cheetah_run: TPC within 20% of Dreamer", text,
+                 "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+    text, r = _ratio_claim(returns["cheetah_r100"], "video", "tpc", "dreamer")
+    rows.append((f"(b) cheetah_run corpus: TPC above Dreamer by >= 20%, both at the paper's lambda4 = "
+                 f"{CHEETAH_VIDEO_REWARD:g}", text,
+                 "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+    rows.append(_generalises("(b) cheetah_run corpus", returns, "cheetah_r100", CHEETAH_VIDEO_REWARD))
     return rows
+
+
+def _generalises(label: str, returns: dict[str, dict], setting: str, reward: float) -> tuple[str, str, str]:
+    """The generalisation row of (b): TPC's test-split return over its train-split return in ``setting``."""
+    split_runs = {s: returns[f"{setting}_{s}"].get(("tpc", "video")) for s in ("test", "train")}
+    text, r = _ratio_claim({("test", "video"): split_runs["test"] or [], ("train", "video"): split_runs["train"] or []},
+                           "video", "test", "train")
+    return (f"{label}: TPC's test-split return >= {GENERALISES:.0%} of its train-split return",
+            f"TPC lambda4 = {reward:g}, {text}",
+            "n/a" if r is None else "holds" if r >= GENERALISES else "does not hold")
 
 
 def table(rows: list[tuple[str, str, str]]) -> str:

@@ -218,8 +218,11 @@ replay = { policy = "tpc_s0", episodes = 2, random_episodes = 1, updates = 3 }
 
 
 def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port, _stop_ray):
-    """Also: a world-model-only run waits for the policy run whose episodes it trains on."""
+    """Also: a world-model-only run waits for the policy run whose episodes it trains on; the policies are
+    evaluated on the node that trained them, the world model (no policy) is not."""
     path = _sweep_file(tmp_path, GRID.replace('seed = [0, 1]', 'seed = [0]') + WM_RUN)
+    evals = tmp_path / "evaluation.json"
+    path.write_text(path.read_text().replace("[sweep]\n", f'[sweep]\nevaluate = 1\nevaluations = "{evals}"\n'))
     port = free_port()
     head = Path(tempfile.mkdtemp(prefix="rn1-", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
     second = Path(tempfile.mkdtemp(prefix="rn2-", dir="/tmp"))  # each node its own, none a user's /tmp/ray
@@ -248,6 +251,7 @@ def test_two_ray_nodes_on_this_machine_both_take_runs(tmp_path, free_port, _stop
     prov = wm.replay_provenance
     assert prov["rendered_with"] == "random" and prov["acted_on"] == "none" and len(prov["returns"]) == 3
     assert wm.background == "random" and wm.updates == 3 and wm.env_steps == 4 * 40
+    assert set(json.loads(evals.read_text())) == {str(tmp_path / "ck" / f"{m}_s0.safetensors") for m in ("tpc", "spc")}
 
 
 @pytest.mark.parametrize("body, message", [

@@ -321,7 +321,7 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                          "fewer; it would never start")
     ray.init(address=address, num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
-    failed = exported = evaluated = 0
+    failed = exported = 0
 
     def store(s: RunSpec, got: dict[str, Any]) -> bool:
         """Record a finished evaluation; False (and a message) where it failed."""
@@ -370,7 +370,6 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                 except Exception as e:  # the task itself died
                     got = {"error": repr(e)}
                 ok = store(s, got)
-                evaluated += ok
                 failed += not ok
                 table.update(s.name, {"state": "done" if ok else "failed"})
                 if ok and results and sweep.results:
@@ -392,8 +391,7 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
                     done.add(s.name)
                     exported += 1
                     stream.write(f"done {s.name} -> {s.export} (node {res['node'][:8]} on {res['host']})\n")
-                    ok = not sweep.evaluate or res["card"].get("world_model_only") or store(s, res)
-                    evaluated += sweep.evaluate > 0 and ok
+                    ok = not sweep.evaluate or bool(res["card"].get("world_model_only")) or store(s, res)
                     failed += not ok
                     table.update(s.name, {"state": "done" if ok else "failed"})
                     if results and sweep.results:  # as each run lands: a long sweep's page stays current

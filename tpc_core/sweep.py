@@ -179,8 +179,9 @@ def _evaluation_text(got: dict[str, Any]) -> str:
     if "error" in got:
         return f"FAILED: {got['error']}"
     e = got["evaluation"]
-    return ", ".join(f"{split} {v['mean']:.1f} +- {v['std']:.1f}" for split, v in e["splits"].items()) + \
-        f" over {e['episodes']} episodes ({e['seconds']:.0f} s)"
+    clips = e["background"] in CLIP_BACKGROUNDS  # the others have no clip split to name
+    return ", ".join(f"{split if clips else 'return'} {v['mean']:.1f} +- {v['std']:.1f}"
+                     for split, v in e["splits"].items()) + f" over {e['episodes']} episodes ({e['seconds']:.0f} s)"
 
 
 def _export_bytes(run_checkpoint: Path) -> tuple[dict[str, Any], bytes]:

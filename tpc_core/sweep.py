@@ -139,11 +139,12 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
     todo, unevaluated, done = [], [], set()
     table = Table(specs, stream)
     evaluations = ROOT / sweep.evaluations
+    stored = evaluation.load_results(evaluations) if sweep.evaluate else {}  # read once, not once per run
     for s in specs:
         if (ROOT / s.export).exists():
             done.add(s.name)
             table.update(s.name, {"state": "skipped", "env_steps": _exported_steps(ROOT / s.export)})
-            if sweep.evaluate and not _evaluated(ROOT / s.export, evaluations, sweep.evaluate):
+            if sweep.evaluate and not _evaluated(ROOT / s.export, stored, sweep.evaluate):
                 unevaluated.append(s)
         else:
             todo.append(s)
@@ -244,9 +245,10 @@ def run_sweep(sweep: Sweep, address: str | None = None, only: list[str] | None =
     return len(done), failed
 
 
-def _evaluated(export: Path, out: Path, episodes: int) -> bool:
-    """Whether ``out`` holds a current evaluation of ``export`` over at least ``episodes`` episodes, on both clip
-    splits for the backgrounds that have them (a world model trained alone has no policy: nothing to evaluate)."""
+def _evaluated(export: Path, stored: dict[str, dict], episodes: int) -> bool:
+    """Whether ``stored`` (the sweep's evaluations file, loaded) holds a current evaluation of ``export`` over at
+    least ``episodes`` episodes, on both clip splits for the backgrounds that have them (a world model trained
+    alone has no policy: nothing to evaluate)."""
     from .checkpoint import CheckpointError, read_card
 
     try:
@@ -254,7 +256,7 @@ def _evaluated(export: Path, out: Path, episodes: int) -> bool:
             return True
     except CheckpointError:
         return True  # unreadable: the table says so; evaluating it would fail the same way
-    entry = evaluation.current(evaluation.load_results(out), export)
+    entry = evaluation.current(stored, export)
     if entry is None or entry.get("episodes", 0) < episodes:
         return False
     return entry["background"] not in CLIP_BACKGROUNDS or {"train", "test"} <= set(entry.get("splits", {}))
@@ -290,11 +292,11 @@ def _reexec_in_loopback_namespace(argv: list[str]) -> None:
     os.execvp("unshare", ["unshare", *flags, "--", "sh", "-c", script, "sh", *inner])
 
 
-def _list_state(spec: RunSpec, sweep: Sweep) -> str:
+def _list_state(spec: RunSpec, sweep: Sweep, stored: dict[str, dict]) -> str:
     """``done`` (exported, and evaluated where the sweep evaluates), ``exported, not evaluated``, ``started N/M``
     (env steps its run folder logged so far) or ``todo``."""
     if (ROOT / spec.export).exists():
-        if sweep.evaluate and not _evaluated(ROOT / spec.export, ROOT / sweep.evaluations, sweep.evaluate):
+        if sweep.evaluate and not _evaluated(ROOT / spec.export, stored, sweep.evaluate):
             return "exported, not evaluated"
         return "done"
     steps = progress(ROOT / spec.out / "metrics.jsonl").get("env_steps")
@@ -342,10 +344,11 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             parser.error(f"unknown runs {unknown}; this sweep has: {', '.join(sorted(names))}")
     if args.list:
+        stored = evaluation.load_results(ROOT / sweep.evaluations)
         for r in sweep.runs:
             if args.only and r.name not in args.only:
                 continue
-            print(f"{_list_state(r, sweep)}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
+            print(f"{_list_state(r, sweep, stored)}  {r.name}: python -m tpc_core.train {' '.join(r.args)}"
                   + (f"  [replay: {r.replay}]" if r.replay else ""))
         return 0
     if args.loopback and not args.in_namespace:

@@ -127,6 +127,16 @@ def _ratio_claim(runs: dict, background: str, num: str, den: str) -> tuple[str, 
     return f"{text}; ratio {ratio:.2f}", ratio
 
 
+def _level(r: float | None) -> str:
+    """Verdict of (a): TPC / Dreamer within WITHIN of 1 ("n/a" without the runs)."""
+    return "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"
+
+
+def _above(r: float | None) -> str:
+    """Verdict of (b): TPC / Dreamer at least 1 + MARGIN ("n/a" without the runs)."""
+    return "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"
+
+
 def probe_claim(analysis: Path) -> tuple[str, str]:
     """Claim (c) from an analysis JSON: each method's held-out probe foreground vs background error."""
     if not analysis.exists():
@@ -208,19 +218,19 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     rows = []
     for label, source in (("(a) standard: TPC within 20% of Dreamer", runs), (f"(a) {BATCH_ROW}", batch)):
         text, r = _ratio_claim(source, "none", "tpc", "dreamer")
-        rows.append((label, text, "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+        rows.append((label, text, _level(r)))
     paper_tpc = returns["paper_video"].get(("tpc", "video"))
     for label, tpc in (("(b) natural video (test clips): TPC above Dreamer by >= 20%", runs.get(("tpc", "video"))),
                        (f"(b) the same, TPC at lambda4 = {PAPER_VIDEO_REWARD:g} against Dreamer at 1 (the paper "
                         "gives both 1000)", paper_tpc)):
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
-        rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+        rows.append((label, text, _above(r)))
     # (b) on the source-disjoint corpus: TPC and Dreamer at one reward weight, the paper's and the default
     for label, setting in ((f"(b) corpus (source-disjoint test clips): TPC above Dreamer by >= 20%, both at the "
                             f"paper's lambda4 = {PAPER_VIDEO_REWARD:g}", "corpus_r1000"),
                            ("(b) corpus: the same, both at lambda4 = 1", "corpus")):
         text, r = _ratio_claim(returns[setting], "video", "tpc", "dreamer")
-        rows.append((label, text, "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+        rows.append((label, text, _above(r)))
     rows.append(_generalises("(b) corpus", returns, "corpus_r1000", PAPER_VIDEO_REWARD))
     rows.append(("(c) random (world models trained model-only): TPC probe fg error < bg error, Dreamer's the "
                  "opposite", *probe_claim(analysis)))
@@ -249,12 +259,10 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                  "n/a" if not separate else "holds" if _mean(separate) >= learned else "does not hold"))
     # cheetah_run: the same claims (a) and (b) on a second task, one seed per method
     text, r = _ratio_claim(returns["cheetah"], "none", "tpc", "dreamer")
-    rows.append(("(a) cheetah_run: TPC within 20% of Dreamer", text,
-                 "n/a" if r is None else "holds" if abs(r - 1) <= WITHIN else "does not hold"))
+    rows.append(("(a) cheetah_run: TPC within 20% of Dreamer", text, _level(r)))
     text, r = _ratio_claim(returns["cheetah_r100"], "video", "tpc", "dreamer")
     rows.append((f"(b) cheetah_run corpus: TPC above Dreamer by >= 20%, both at the paper's lambda4 = "
-                 f"{CHEETAH_VIDEO_REWARD:g}", text,
-                 "n/a" if r is None else "holds" if r - 1 >= MARGIN else "does not hold"))
+                 f"{CHEETAH_VIDEO_REWARD:g}", text, _above(r)))
     rows.append(_generalises("(b) cheetah_run corpus", returns, "cheetah_r100", CHEETAH_VIDEO_REWARD))
     return rows
 

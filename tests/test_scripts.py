@@ -309,6 +309,32 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
     assert all(float(r[9]) > 0 and float(r[10]) > 0 and r[11].endswith("%") for r in rows)
 
 
+def test_bench_revisions_times_another_commit_beside_this_checkout_and_removes_its_worktree(scripts, capsys,
+                                                                                              monkeypatch):
+    """Both trees time their own code (each child imports its own package), and the worktree is gone after."""
+    import subprocess
+
+    root = SCRIPTS.parent
+    if subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True).returncode:
+        pytest.skip("not a git checkout")
+
+    def worktrees() -> str:
+        return subprocess.run(["git", "-C", str(root), "worktree", "list"], capture_output=True, text=True).stdout
+
+    before = worktrees()
+    bench = scripts("bench_revisions")
+    monkeypatch.setattr("sys.argv", ["bench_revisions.py", "HEAD", "--preset", "debug", "--rounds", "1",
+                                     "--updates", "1", "--threads", "1", "--precision", "fp32"])
+    bench.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.strip().startswith("1 tpc")]
+    assert len(rows) == 2 and rows[1][2] == "this"
+    assert rows[0][-1] == "1.00x" and all(float(r[4]) > 0 for r in rows) and float(rows[1][-1][:-1]) > 0
+    assert worktrees() == before
+    monkeypatch.setattr("sys.argv", ["bench_revisions.py", "no-such-revision"])
+    with pytest.raises(SystemExit, match="not a commit"):
+        bench.main()
+
+
 def test_bench_agent_accepts_auto_and_prints_the_machine(scripts, capsys, monkeypatch):
     bench = scripts("bench_agent")
     monkeypatch.setattr("sys.argv", ["bench_agent.py", "--preset", "debug", "--methods", "tpc", "--precisions",

@@ -180,10 +180,18 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     assert abs(entry["mean"] - sum(entry["returns"]) / 2) < 0.01
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stdout.startswith("keep ")
+    # the standard background has no clips: one split stands for both, and nothing is evaluated again
     both = subprocess.run([*cmd, "--splits", "train", "test"], capture_output=True, text=True, timeout=300)
-    assert both.returncode == 0 and "test split" in both.stdout, both.stderr  # a split not stored yet: evaluated
-    entry = json.loads(out.read_text())[str(path.resolve())]
-    assert set(entry["splits"]) == {"train", "test"} and entry["splits"]["train"]["mean"] == entry["mean"]
+    assert both.returncode == 0 and both.stdout.startswith("keep "), both.stderr
+    video = tmp_path / "v.safetensors"
+    checkpoint.save(video, Agent(make_config("debug", "tpc", env={"background": "video"}), 1),
+                    {"method": "tpc"}, optimizer=False, half=True)
+    both = subprocess.run([*cmd[:2], str(video), *cmd[3:], "--splits", "train", "test"], capture_output=True,
+                          text=True, timeout=300)
+    assert both.returncode == 0 and "(test split; train split " in both.stdout, both.stderr
+    entry = json.loads(out.read_text())[str(video.resolve())]
+    assert set(entry["splits"]) == {"train", "test"} and entry["splits"]["test"]["mean"] == entry["mean"]
+    assert entry["split"] == "test" and str(path.resolve()) in json.loads(out.read_text())
     bad = subprocess.run([*cmd[:2], str(tmp_path / "missing.safetensors")], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr

@@ -6,7 +6,7 @@
 The mode policy's undiscounted return over ``--episodes`` seeded episodes, on the split the run's card was
 evaluated on during training (the held-out test clips for natural video and random backgrounds); ``--splits
 train test`` also evaluates on the other clip split (``entry["splits"]``), e.g. to compare a video policy's
-return on the clips it trained on with the held-out ones. Results go to
+return on the clips it trained on with the held-out ones (backgrounds without clips have one split). Results go to
 ``assets/evaluation.json``, keyed by the checkpoint's path and stamped with its sha256: an entry whose file
 has changed, or that used other settings, is recomputed; the others are kept.
 """
@@ -78,6 +78,8 @@ def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits
     agent = load_agent(path)
     card = agent.card
     split = card.eval_split
+    if card.background not in CLIP_BACKGROUNDS:
+        splits = ()  # no clips: every split shows the same frames
     tick = time.perf_counter()
     per = {}
     for name in dict.fromkeys((split, *splits)):
@@ -138,16 +140,20 @@ def main() -> None:
     results = load_results(args.out)
     for path in paths:
         entry = current(results, path)
+        # no clips (an entry's background is known): the card's split stands for every split
+        clipless = entry and entry.get("background", CLIP_BACKGROUNDS[0]) not in CLIP_BACKGROUNDS
+        wanted = set() if clipless else set(args.splits)
         if (entry and entry["episodes"] == args.episodes and entry["seed"] == args.seed
-                and set(args.splits) <= set(entry.get("splits", {entry["split"]: None}))):
+                and wanted <= set(entry.get("splits", {entry["split"]: None}))):
             print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
             continue
         entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits))
         record(path, entry, args.out)  # after each: resumable
         others = "".join(f"; {k} split {v['mean']:.1f} +- {v['std']:.1f}" for k, v in entry["splits"].items()
                          if k != entry["split"])
+        where = f"{entry['split']} split{others}, " if entry["background"] in CLIP_BACKGROUNDS else ""
         print(f"{key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} over {args.episodes} episodes "
-              f"({entry['split']} split{others}, {entry['seconds']:.0f} s)")
+              f"({where}{entry['seconds']:.0f} s)")
 
 
 if __name__ == "__main__":

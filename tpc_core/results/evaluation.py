@@ -26,7 +26,7 @@ import torch
 
 from ..analysis.cache import checkpoint_hash
 from ..card import TrainingCard
-from ..checkpoint import load_agent, read_card
+from ..checkpoint import load_agent
 from ..config import CLIP_BACKGROUNDS
 from ..evaluation import evaluate_returns
 from ..files import write_text
@@ -96,9 +96,7 @@ def evaluate_bytes(data: bytes, episodes: int, seed: int = SEED) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "checkpoint.safetensors"
         path.write_bytes(data)
-        background = read_card(path).background
-        return evaluate(path, episodes, seed, progress=False,
-                        splits=("train", "test") if background in CLIP_BACKGROUNDS else ())
+        return evaluate(path, episodes, seed, progress=False, splits=("train", "test"))  # one split without clips
 
 
 @contextlib.contextmanager

@@ -144,3 +144,15 @@ def test_a_checkpoint_from_before_auto_resumes_in_its_stored_precision():
     assert checkpoint.run_precision(TrainingCard.for_config(plain, precision="fp32-cl"), plain) == "fp32-cl"
     auto = make_config("debug", "tpc", train={"precision": "auto"})
     assert checkpoint.run_precision(TrainingCard.for_config(auto), auto) == "auto"
+
+
+def test_an_agent_loads_in_the_precision_its_run_trained_in_when_asked(tmp_path):
+    path = tmp_path / "a.safetensors"
+    agent = Agent(make_config("debug", "tpc", train={"precision": "fp32-cl"}), 1)
+    checkpoint.save(path, agent, {"method": "tpc", "precision": "fp32-cl"}, optimizer=False, half=True)
+    assert checkpoint.planned_precision(path) == "fp32-cl"  # from the metadata alone
+    assert checkpoint.planned_precision(path, "fp32") == "fp32"
+    assert checkpoint.load_agent(path, precision=checkpoint.RUN).precision.name == "fp32-cl"
+    assert checkpoint.load_agent(path, precision="fp32").precision.name == "fp32"
+    with pytest.raises(ValueError, match="train.precision must be one of"):
+        checkpoint.planned_precision(path, "bf16")

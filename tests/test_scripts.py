@@ -178,8 +178,19 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     entry = json.loads(out.read_text())[str(path.resolve())]
     assert entry["episodes"] == 2 and len(entry["returns"]) == 2 and entry["split"] == "train"
     assert abs(entry["mean"] - sum(entry["returns"]) / 2) < 0.01
+    assert entry["precision"] == checkpoint.planned_precision(path)  # the run's own (here its preset's auto)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stdout.startswith("keep ")
+    # another precision is another setting: evaluated again, and recorded
+    other = "fp32" if entry["precision"] != "fp32" else "fp32-cl"
+    redo = subprocess.run([*cmd, "--precision", other], capture_output=True, text=True, timeout=300)
+    assert redo.returncode == 0 and not redo.stdout.startswith("keep ") and f"({other}, " in redo.stdout, redo.stderr
+    assert json.loads(out.read_text())[str(path.resolve())]["precision"] == other
+    assert subprocess.run([*cmd, "--precision", other], capture_output=True, text=True,
+                          timeout=300).stdout.startswith("keep ")
+    subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=True)  # back to the run's own
+    forced = subprocess.run([*cmd, "--again"], capture_output=True, text=True, timeout=300)
+    assert forced.returncode == 0 and not forced.stdout.startswith("keep "), forced.stderr
     # the standard background has no clips: one split stands for both, and nothing is evaluated again
     both = subprocess.run([*cmd, "--splits", "train", "test"], capture_output=True, text=True, timeout=300)
     assert both.returncode == 0 and both.stdout.startswith("keep "), both.stderr

@@ -21,7 +21,7 @@ from .agent import Agent
 from .card import TrainingCard, from_metrics
 from .config import Config, from_dict, to_dict, validate
 from .files import CheckpointError, atomic_path, read_safetensors
-from .precision import RESOLVED
+from .precision import RESOLVED, resolve
 
 FORMAT = "tpc-checkpoint"
 VERSION = 1
@@ -122,6 +122,18 @@ def read_card(path: str | os.PathLike) -> TrainingCard:
     return _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])[1]
 
 
+#: ``precision`` of :func:`load` meaning "the precision the run trained in" (:func:`run_precision`).
+RUN = "run"
+
+
+def planned_precision(path: str | os.PathLike, precision: str = RUN,
+                      device: str | torch.device = "cpu") -> str:
+    """The resolved precision :func:`load` builds ``path``'s agent in for ``precision`` on ``device``, read from
+    the file's metadata only (no weights)."""
+    cfg, card = _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])[:2]
+    return resolve(run_precision(card, cfg) if precision == RUN else precision, device)
+
+
 def run_precision(card: TrainingCard, cfg: Config) -> str:
     """The precision a run trained in: the card's resolved one, else its config's (files written before
     ``auto`` existed hold a resolved name there)."""
@@ -134,13 +146,16 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     """Rebuild the agent from a checkpoint: ``(agent, card, counters, numpy rng)``.
 
     ``resume=True`` also restores optimiser moments and RNG states (needs a file saved with optimizer=True).
-    ``precision`` (tpc_core.precision): default the run's own when resuming, else ``auto`` (the fastest on
-    this machine: analysis and acting need not run in the precision a run trained in).
+    ``precision`` (tpc_core.precision, or ``"run"``: the one the run trained in): default the run's own when
+    resuming, else ``auto`` (the fastest on this machine: analysis and acting need not run in the precision a
+    run trained in; evaluations that are reported do, :mod:`tpc_core.results.evaluation`).
     """
     meta, tensors = read(path)
     cfg, card, counters, action_dim = _checked(path, meta)
     if precision is None:
-        precision = run_precision(card, cfg) if resume else "auto"
+        precision = RUN if resume else "auto"
+    if precision == RUN:
+        precision = run_precision(card, cfg)
     agent = Agent(cfg, action_dim, device=device, precision=precision)
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}
@@ -185,8 +200,10 @@ def export(source: str | os.PathLike, target: str | os.PathLike, exported_from: 
     return save(target, agent, card, counters, optimizer=False, half=True), card
 
 
-def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu") -> Agent:
-    """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`)."""
-    agent, card, _, _ = load(path, device=device)
+def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu",
+               precision: str | None = None) -> Agent:
+    """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`), in
+    ``precision`` (as :func:`load`; default ``auto``)."""
+    agent, card, _, _ = load(path, device=device, precision=precision)
     agent.card = card  # a TrainingCard
     return agent.eval()

@@ -9,6 +9,12 @@ train test`` also evaluates on the other clip split (``entry["splits"]``), e.g. 
 return on the clips it trained on with the held-out ones (backgrounds without clips have one split). Results go to
 ``assets/evaluation.json``, keyed by the checkpoint's path and stamped with its sha256: an entry whose file
 has changed, or that used other settings, is recomputed; the others are kept.
+
+The conv nets run in the precision the run trained in (``--precision run``, the default; recorded in each
+entry's ``precision``), so a reported return does not depend on the CPU that evaluates it: with ``auto`` a
+bf16-conv run evaluated on a CPU without native bf16 runs in fp32, a slightly different function, and its
+episodes part ways with the bf16 ones after a few hundred steps (one of ten returns by ~85, docs/EXPERIMENTS.md).
+On such a CPU a bf16-conv run evaluates slower (bf16 is emulated there).
 """
 
 from __future__ import annotations
@@ -26,10 +32,11 @@ import torch
 
 from ..analysis.cache import checkpoint_hash
 from ..card import TrainingCard
-from ..checkpoint import load_agent
+from ..checkpoint import RUN, load_agent, planned_precision
 from ..config import CLIP_BACKGROUNDS
 from ..evaluation import evaluate_returns
 from ..files import write_text
+from ..precision import PRECISIONS
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "assets" / "evaluation.json"
@@ -72,10 +79,11 @@ def current(results: dict[str, dict], path: Path) -> dict | None:
     return entry if entry and entry.get("sha256") == checkpoint_hash(path) else None
 
 
-def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits: tuple[str, ...] = ()) -> dict:
+def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits: tuple[str, ...] = (),
+             precision: str = RUN) -> dict:
     """The card's evaluation split, plus every split of ``splits`` (under ``"splits"``, each with mean, std and
-    returns; the card's split is there too)."""
-    agent = load_agent(path)
+    returns; the card's split is there too), with the conv nets in ``precision`` (default: the run's own)."""
+    agent = load_agent(path, precision=precision)
     card = agent.card
     split = card.eval_split
     if card.background not in CLIP_BACKGROUNDS:
@@ -86,7 +94,8 @@ def evaluate(path: Path, episodes: int, seed: int, progress: bool = True, splits
         res = evaluate_returns(agent, agent.cfg.env, episodes, split=name, seed=seed, progress=progress)
         per[name] = {"mean": res.mean, "std": res.std, "returns": res.returns.round(2).tolist()}
     return {"sha256": checkpoint_hash(path), "method": card.method, "background": card.background,
-            "split": split, "episodes": episodes, "seed": seed, **per[split], "splits": per,
+            "split": split, "episodes": episodes, "seed": seed, "precision": agent.precision.name,
+            **per[split], "splits": per,
             "seconds": round(time.perf_counter() - tick, 1)}
 
 
@@ -126,6 +135,11 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads.")
     p.add_argument("--splits", nargs="+", default=[], choices=["train", "test"],
                    help="Also evaluate on these clip splits (default: only the card's evaluation split).")
+    p.add_argument("--precision", default=RUN, choices=[RUN, *PRECISIONS],
+                   help="Precision of the conv nets: run (the one the run trained in; default), or a "
+                        "train.precision (auto: the fastest on this machine).")
+    p.add_argument("--again", action="store_true",
+                   help="Evaluate even where a current entry with these settings is stored.")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args()
     if args.episodes < 1:
@@ -141,17 +155,20 @@ def main() -> None:
         # no clips (an entry's background is known): the card's split stands for every split
         clipless = entry and entry.get("background", CLIP_BACKGROUNDS[0]) not in CLIP_BACKGROUNDS
         wanted = set() if clipless else set(args.splits)
-        if (entry and entry["episodes"] == args.episodes and entry["seed"] == args.seed
-                and wanted <= set(entry.get("splits", {entry["split"]: None}))):
+        # entries from before the field existed do not say: they are kept (docs/EXPERIMENTS.md says how they ran)
+        same_precision = entry and entry.get("precision", None) in (None, planned_precision(path, args.precision))
+        if (entry and not args.again and entry["episodes"] == args.episodes and entry["seed"] == args.seed
+                and same_precision and wanted <= set(entry.get("splits", {entry["split"]: None}))):
             print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
             continue
-        entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits))
+        entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits),
+                         precision=args.precision)
         record(path, entry, args.out)  # after each: resumable
         others = "".join(f"; {k} split {v['mean']:.1f} +- {v['std']:.1f}" for k, v in entry["splits"].items()
                          if k != entry["split"])
         where = f"{entry['split']} split{others}, " if entry["background"] in CLIP_BACKGROUNDS else ""
         print(f"{key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} over {args.episodes} episodes "
-              f"({where}{entry['seconds']:.0f} s)")
+              f"({where}{entry['precision']}, {entry['seconds']:.0f} s)")
 
 
 if __name__ == "__main__":

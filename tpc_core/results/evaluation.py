@@ -159,7 +159,8 @@ def main() -> None:
         same_precision = entry and entry.get("precision", None) in (None, planned_precision(path, args.precision))
         if (entry and not args.again and entry["episodes"] == args.episodes and entry["seed"] == args.seed
                 and same_precision and wanted <= set(entry.get("splits", {entry["split"]: None}))):
-            print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes)")
+            print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes, "
+                  f"{entry.get('precision', 'precision not recorded')})")
             continue
         entry = evaluate(path, args.episodes, args.seed, progress=not args.no_progress, splits=tuple(args.splits),
                          precision=args.precision)

@@ -119,19 +119,31 @@ def _checked(path: str | os.PathLike, meta: dict[str, str]) -> tuple[Config, Tra
 def read_card(path: str | os.PathLike) -> TrainingCard:
     """The training card (cheap: no tensors are read), once the file's metadata has passed every check of
     :func:`load` but the weights' (so a listing already names a crafted or broken file)."""
-    return _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])[1]
+    return _checked_metadata(path)[1]
+
+
+def _checked_metadata(path: str | os.PathLike) -> tuple[Config, TrainingCard, dict[str, Any], int]:
+    """:func:`_checked` of the file's metadata alone (no tensors are read)."""
+    return _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])
 
 
 #: ``precision`` of :func:`load` meaning "the precision the run trained in" (:func:`run_precision`).
 RUN = "run"
 
 
+def _asked_precision(precision: str | None, resume: bool, card: TrainingCard, cfg: Config) -> str:
+    """The ``train.precision`` value :func:`load` builds the agent with for its ``precision`` argument."""
+    if precision is None:
+        precision = RUN if resume else "auto"
+    return run_precision(card, cfg) if precision == RUN else precision
+
+
 def planned_precision(path: str | os.PathLike, precision: str = RUN,
                       device: str | torch.device = "cpu") -> str:
     """The resolved precision :func:`load` builds ``path``'s agent in for ``precision`` on ``device``, read from
     the file's metadata only (no weights)."""
-    cfg, card = _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])[:2]
-    return resolve(run_precision(card, cfg) if precision == RUN else precision, device)
+    cfg, card = _checked_metadata(path)[:2]
+    return resolve(_asked_precision(precision, False, card, cfg), device)
 
 
 def run_precision(card: TrainingCard, cfg: Config) -> str:
@@ -152,11 +164,7 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     """
     meta, tensors = read(path)
     cfg, card, counters, action_dim = _checked(path, meta)
-    if precision is None:
-        precision = RUN if resume else "auto"
-    if precision == RUN:
-        precision = run_precision(card, cfg)
-    agent = Agent(cfg, action_dim, device=device, precision=precision)
+    agent = Agent(cfg, action_dim, device=device, precision=_asked_precision(precision, resume, card, cfg))
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}
     try:

@@ -156,7 +156,7 @@ def main() -> None:
         clipless = entry and entry.get("background", CLIP_BACKGROUNDS[0]) not in CLIP_BACKGROUNDS
         wanted = set() if clipless else set(args.splits)
         # entries from before the field existed do not say: they are kept (docs/EXPERIMENTS.md says how they ran)
-        same_precision = entry and entry.get("precision", None) in (None, planned_precision(path, args.precision))
+        same_precision = entry and entry.get("precision") in (None, planned_precision(path, args.precision))
         if (entry and not args.again and entry["episodes"] == args.episodes and entry["seed"] == args.seed
                 and same_precision and wanted <= set(entry.get("splits", {entry["split"]: None}))):
             print(f"keep {key_of(path)}: {entry['mean']:.1f} +- {entry['std']:.1f} ({entry['episodes']} episodes, "

@@ -81,7 +81,7 @@ def test_history_from_metrics_keeps_the_last_row_per_step_and_skips_junk(tmp_pat
     log = tmp_path / "metrics.jsonl"
     log.write_text("\n".join([
         json.dumps({"env_steps": 0, "event": "start", "precision": "fp32"}),
-        json.dumps({"env_steps": 1000, "term/tpc": 1.0, "bound/tpc": 2.0, "loss/model": 5.0}),
+        json.dumps({"env_steps": 1000, "term/tpc": 1.0, "bound/tpc": 2.0, "loss/model": 5.0, "actor/mean_abs": 4.9}),
         json.dumps({"env_steps": 2000, "term/tpc": 1.5, "bound/tpc": 2.0}),
         json.dumps({"env_steps": 2000, "term/tpc": 1.7, "bound/tpc": 2.0, "eval/return": 50.0}),  # resumed
         json.dumps({"env_steps": 3000, "speed/env_fps": 100.0}),
@@ -89,7 +89,7 @@ def test_history_from_metrics_keeps_the_last_row_per_step_and_skips_junk(tmp_pat
     ]))
     hist = history_from_metrics(log)
     assert hist == {"env_steps": [1000.0, 2000.0], "bound/tpc": [2.0, 2.0], "eval/return": [None, 50.0],
-                    "term/tpc": [1.0, 1.7]}
+                    "term/tpc": [1.0, 1.7], "actor/mean_abs": [4.9, None]}
     assert history_from_metrics(tmp_path / "missing.jsonl") is None
     assert from_metrics(log) == (hist, [{"env_steps": 0, "precision": "fp32"}])  # one read gives both
     assert from_metrics(tmp_path / "missing.jsonl") == (None, None)

@@ -4,7 +4,8 @@ A versioned dataclass with a JSON round trip (:meth:`TrainingCard.to_json` / :me
 Version 1 cards (plain dicts, before this class) read as the current version: ``world_model_only`` is then
 derived from their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour
 learning). Version 3 adds ``history``: the objective's terms and their bounds over training (cards before it have
-none). Version 4 adds ``machines``: the CPU (or device), threads and precision of each (re)start of the run.
+none; since 2026-12-18 also the actor's saturation diagnostics). Version 4 adds ``machines``: the CPU (or
+device), threads and precision of each (re)start of the run.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from typing import Any
 
 CARD_VERSION = 4
 #: What a card keeps of a run's ``metrics.jsonl`` (:func:`history_from_metrics`): every logged key with one of
-#: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``) and these keys.
-HISTORY_PREFIXES = ("term/", "bound/")
+#: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``, and the actor's saturation
+#: diagnostics ``actor/*``, so that a policy stuck at the squash's ends shows in a shipped card) and these keys.
+HISTORY_PREFIXES = ("term/", "bound/", "actor/")
 HISTORY_KEYS = ("train/return", "eval/return")
 
 

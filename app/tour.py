@@ -254,9 +254,12 @@ def _figure_d(data: dict, infos: Sequence[CheckpointInfo], probes: Callable) -> 
     r = data["returns"]
     standard = "standard background (candidates from the batch: the cpu preset)"
     video = "natural video (the paper's candidates, legacy clips)"
+    corpus = "natural video, source-disjoint corpus, λ4=1000 (test clips)"
     bars = [("TPC", standard, r["batch"].get(("tpc", "none"))), ("SPC only", standard, r["batch"].get(("spc", "none"))),
             ("TPC without SPC", standard, r["ablations"].get(("unstable_tpc", "none"))),
-            ("TPC", video, r["main"].get(("tpc", "video"))), ("SPC only", video, r["main"].get(("spc", "video")))]
+            ("TPC", video, r["main"].get(("tpc", "video"))), ("SPC only", video, r["main"].get(("spc", "video"))),
+            ("TPC", corpus, r["corpus_r1000"].get(("tpc", "video"))),
+            ("SPC only", corpus, r["corpus_r1000"].get(("spc", "video")))]
     return Shown(returns_figure(bars, "ablations: TPC against its parts",
                                 (LEARNED, f"learning: {LEARNED:.0f} (random actions x {1 + claims_mod.MARGIN:g})")),
                  None, "Each series compares runs with the same InfoNCE candidates. TPC without SPC (`--method "

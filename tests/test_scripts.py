@@ -266,7 +266,10 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
                               "holds")
     assert corpus_rows[1][1] == "does not hold" and "tpc 110.0" in corpus_rows[1][0]
     assert "ratio 1.10" in corpus_rows[1][0]
-    assert corpus_rows[2][1] == "holds" and "ratio 0.80" in corpus_rows[2][0]  # 200 / 250 >= 0.75
+    # TPC at 1000 against Dreamer at 1: 200 / 100
+    assert corpus_rows[2] == ("tpc 200.0 (n=1, 10 episodes each); dreamer 100.0 (n=1, 1 episode each); ratio 2.00",
+                              "holds")
+    assert corpus_rows[3][1] == "holds" and "ratio 0.80" in corpus_rows[3][0]  # 200 / 250 >= 0.75
     d = next(v for c, v in rows.items() if c.startswith("(d) corpus"))
     assert d == ("spc 150.0 (n=1, 1 episode each); tpc 200.0 (n=1, 10 episodes each); ratio 0.75", "holds")
     online_c = next(v for c, v in rows.items() if c.startswith("(c) random, trained online"))

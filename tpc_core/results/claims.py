@@ -225,11 +225,15 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                         "gives both 1000)", paper_tpc)):
         text, r = _ratio_claim({**runs, ("tpc", "video"): tpc}, "video", "tpc", "dreamer")
         rows.append((label, text, _above(r)))
-    # (b) on the source-disjoint corpus: TPC and Dreamer at one reward weight, the paper's and the default
-    for label, setting in ((f"(b) corpus (source-disjoint test clips): TPC above Dreamer by >= 20%, both at the "
-                            f"paper's lambda4 = {PAPER_VIDEO_REWARD:g}", "corpus_r1000"),
-                           ("(b) corpus: the same, both at lambda4 = 1", "corpus")):
-        text, r = _ratio_claim(returns[setting], "video", "tpc", "dreamer")
+    # (b) on the source-disjoint corpus: TPC and Dreamer at one reward weight, the paper's and the default; then
+    # TPC at the paper's weight against Dreamer at its default, as the legacy rows above compare them
+    corpus, corpus_r = returns["corpus"], returns["corpus_r1000"]
+    for label, source in ((f"(b) corpus (source-disjoint test clips): TPC above Dreamer by >= 20%, both at the "
+                           f"paper's lambda4 = {PAPER_VIDEO_REWARD:g}", corpus_r),
+                          ("(b) corpus: the same, both at lambda4 = 1", corpus),
+                          (f"(b) corpus: the same, TPC at lambda4 = {PAPER_VIDEO_REWARD:g} against Dreamer at 1",
+                           {**corpus, ("tpc", "video"): corpus_r.get(("tpc", "video"))})):
+        text, r = _ratio_claim(source, "video", "tpc", "dreamer")
         rows.append((label, text, _above(r)))
     rows.append(_generalises("(b) corpus", returns, "corpus_r1000", PAPER_VIDEO_REWARD))
     rows.append(("(c) random (world models trained model-only): TPC probe fg error < bg error, Dreamer's the "

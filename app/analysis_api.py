@@ -15,10 +15,13 @@ from typing import Any
 
 import numpy as np
 
-# A quick probe for the page: fitted in seconds on the episodes the app collects (the analysis defaults,
-# 4 epochs over up to 6,000 frames, are for offline reports and take minutes on a CPU).
+# A quick probe for the page: fitted in seconds on the episodes the app collects, for checkpoints shipped without
+# one (scripts/fit_probes.py fits the shipped ones to a held-out plateau, minutes each on a CPU).
 PROBE_EPOCHS = 3
 PROBE_MAX_FRAMES = 1_500
+#: Backgrounds whose probes fit the balanced loss (the agent's and the background's pixels alike), as the shipped
+#: ones (``scripts/fit_probes.py --loss balanced``): a new natural image every step fills ~99% of a frame.
+BALANCED_PROBE_BACKGROUNDS = ("random",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,22 +130,27 @@ def load_saved_probe(checkpoint: str | Path, background: str, agent: Any) -> Fea
     return FeatureProbe(probe, kind, rssm.code_dim) if dims.get(kind) == probe.feat_dim else None
 
 
-def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray]) -> FeatureProbe:
-    """A probe decoder from features ``[s, h]`` to frames, fitted on detached latents of these episodes."""
+def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray],
+              masks: Sequence[np.ndarray] | None = None, loss: str = "mse") -> FeatureProbe:
+    """A probe decoder from features ``[s, h]`` to frames, fitted on detached latents of these episodes
+    (``loss``: :attr:`~tpc_core.analysis.probes.ProbeSettings.loss`; "balanced" needs the episodes' agent
+    ``masks``)."""
     import torch
 
-    from tpc_core.analysis.probes import ProbeSettings, probe_training_data
+    from tpc_core.analysis.probes import ProbeSettings, paired_like, probe_training_data
     from tpc_core.analysis.probes import fit_probe as fit
     from tpc_core.analysis.rollouts import filter_frames
 
-    settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES, held_out=0)
+    settings = ProbeSettings(epochs=PROBE_EPOCHS, max_frames=PROBE_MAX_FRAMES, held_out=0, loss=loss)
     pairs = [probe_training_data(filter_frames(agent, o, a), o[None], settings)
              for o, a in zip(obs, action, strict=True)]
     feats = np.concatenate([f.reshape(-1, f.shape[-1]) for f, _ in pairs])
     frames = np.concatenate([x.reshape(-1, *x.shape[-3:]) for _, x in pairs])
+    flat_masks = None if masks is None else np.concatenate(
+        [paired_like(m[None], settings).reshape(-1, *m.shape[-2:]) for m in masks])
     with torch.random.fork_rng():
         probe, _ = fit(feats, frames, settings, default_depth=agent.cfg.model.depth,
-                       default_precision=agent.precision.name)
+                       default_precision=agent.precision.name, masks=flat_masks)
     return FeatureProbe(probe, "feat", agent.wm.rssm.code_dim)
 
 

@@ -282,7 +282,9 @@ class Session:
             steps = self.episode_steps(path)
             episodes = [self.episode(path, background, "train", s, steps) for s in PROBE_SEEDS]
             _say(progress, f"fitting the {info.method} probe decoder")
-            return api.fit_probe(agent, [e.obs for e in episodes], [e.action for e in episodes])
+            loss = "balanced" if background in api.BALANCED_PROBE_BACKGROUNDS else "mse"
+            return api.fit_probe(agent, [e.obs for e in episodes], [e.action for e in episodes],
+                                 [e.mask for e in episodes], loss)
 
         key = (info.path, Path(info.path).stat().st_mtime_ns, background)
         return self._probes.get(key, compute)

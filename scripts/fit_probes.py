@@ -11,6 +11,14 @@ each checkpoint's probe is fitted to a held-out plateau, saved as ``<stem>.probe
 the mean frame's (target: at most half) and, for Dreamer, its error against Dreamer's own decoder on the same
 frames (target: within 1.5x). See ``tpc_core/analysis/probe_quality.py``.
 
+Under a background that fills the frame with a new natural image every step, ``--loss balanced`` weighs the
+agent's pixels (~1% of a cartpole frame) as the background's; whole-frame MSE is then set by the background
+alone and no probe draws the cart:
+
+    python scripts/fit_probes.py checkpoints/random_online/{tpc,spc,dreamer}_cartpole_random_s0.safetensors \
+        --background random --policy checkpoints/tpc_cartpole_none_s0.safetensors --loss balanced \
+        --out assets/probes/quality_cartpole_random.json
+
     python scripts/fit_probes.py --report assets/probes/quality_cartpole_none.json --readme docs/RESULTS.md
 
 rewrites the ``probes`` block (``--block NAME``: another) of a page from a stored report, without fitting.
@@ -25,7 +33,7 @@ from pathlib import Path
 import torch
 
 from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown
-from tpc_core.analysis.probes import ProbeSettings
+from tpc_core.analysis.probes import PROBE_LOSSES, ProbeSettings
 from tpc_core.files import write_text
 from tpc_core.results.blocks import rewrite_block
 
@@ -39,6 +47,9 @@ def main() -> None:
     p.add_argument("--test-episodes", type=int, default=2)
     p.add_argument("--seed", type=int, default=7_000)
     p.add_argument("--max-epochs", type=int, default=ProbeSettings.epochs)
+    p.add_argument("--loss", default=ProbeSettings.loss, choices=list(PROBE_LOSSES),
+                   help="mse: whole-frame pixel MSE; balanced: the agent's and the background's MSE weighed alike "
+                        "(for backgrounds that fill the frame with unpredictable images)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-save", action="store_true", help="Report only; do not write probe files.")
     p.add_argument("--out", type=Path, default=None)
@@ -57,7 +68,7 @@ def main() -> None:
         p.error("give the checkpoints and --policy (or --report)")
     torch.set_num_threads(args.threads)
     report = fit_shipped_probes(args.checkpoints, args.background, args.policy, args.episodes, args.test_episodes,
-                                args.seed, ProbeSettings(epochs=args.max_epochs), save=not args.no_save)
+                                args.seed, ProbeSettings(epochs=args.max_epochs, loss=args.loss), save=not args.no_save)
     print(f"\nbackground {args.background}, episodes of {report['policy']}; "
           f"{report['test_frames_in_view']:.0%} of the test frames show the agent")
     print(f"{'checkpoint':40s} {'fg MSE':>8s} {'mean frame':>10s} {'ratio':>6s} {'<= 0.5':>6s} "

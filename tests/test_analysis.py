@@ -130,6 +130,39 @@ def test_probe_fit_stops_on_a_held_out_plateau() -> None:
     assert err.foreground < 0.3 * base.foreground
 
 
+def test_balanced_probe_loss_weighs_the_agent_as_the_background() -> None:
+    """The balanced loss is the mean of the two regions' pixel MSEs (as :func:`region_errors` measures them); a
+    small agent over a background the latent also encodes is drawn by a balanced fit, not by a whole-frame one
+    of the same budget; it needs the masks."""
+    from tpc_core.analysis.probes import _loss, _region_sums, region_errors
+    from tpc_core.nets import preprocess
+
+    rng = np.random.default_rng(3)
+    n = 400
+    pos, colour = rng.uniform(size=(n, 2)), rng.uniform(0, 255, (n, 3))
+    noise = rng.normal(0, 40, (n, 64, 64, 3))
+    background = np.clip(colour[:, None, None] + noise, 0, 255).astype(np.uint8)
+    frames, masks = blob_scene(pos, background, radius=4)  # the agent: ~1% of the pixels
+    feats = np.concatenate([pos, colour / 255.0], 1).astype(np.float32)
+    recon = rng.integers(0, 256, frames[:4].shape).astype(np.uint8)
+    sums = _region_sums(preprocess(torch.as_tensor(recon)), preprocess(torch.as_tensor(frames[:4])),
+                        torch.as_tensor(masks[:4]))
+    want = region_errors(recon, frames[:4], masks[:4])
+    assert float(_loss(sums)) == pytest.approx((want.foreground + want.background) / 2, rel=1e-4)
+    assert float(_loss(sums[1:])) == pytest.approx(want.background, rel=1e-4)
+    fg = {}
+    for loss in ("mse", "balanced"):
+        settings = ProbeSettings(epochs=8, batch=32, lr=3e-3, depth=8, held_out=0, loss=loss)
+        probe, _ = fit_probe(feats[:300], frames[:300], settings, masks=masks[:300])
+        fg[loss] = probe_errors(probe, feats[300:], frames[300:], masks[300:]).foreground
+    base = mean_frame_errors(frames[:300], frames[300:], masks[300:])
+    assert fg["balanced"] < 0.3 * base.foreground and fg["balanced"] < 0.3 * fg["mse"], (fg, base.foreground)
+    with pytest.raises(ValueError, match="needs the frames' agent masks"):
+        fit_probe(feats[:8], frames[:8], ProbeSettings(epochs=1, loss="balanced"))
+    with pytest.raises(ValueError, match="probe loss must be one of"):
+        fit_probe(feats[:8], frames[:8], ProbeSettings(epochs=1, loss="l1"))
+
+
 def test_probe_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     probe, _ = fit_probe(np.random.rand(8, 5).astype(np.float32), np.zeros((8, 64, 64, 3), np.uint8),
                          ProbeSettings(epochs=1, batch=4, depth=4, precision="bf16-conv"))
@@ -420,7 +453,7 @@ def test_clip_study_rows_per_clip(checkpoints) -> None:
 def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoints, tmp_path) -> None:
     """Every checkpoint's probe is fitted on the same frames (one policy's episodes), saved where the app looks,
     and scored against the mean frame; Dreamer's also against its own decoder on the same frames."""
-    from tpc_core.analysis.probe_quality import fit_shipped_probes
+    from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown
 
     copies = []
     for method in ("tpc", "dreamer"):
@@ -428,16 +461,22 @@ def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoi
         copies[-1].write_bytes(checkpoints[method].read_bytes())
     before = {k: v.clone() for k, v in load_agent(copies[1]).state_dict().items()}
     report = fit_shipped_probes(copies, "motion", copies[0], episodes=4, test_episodes=1, seed=3,
-                                settings=ProbeSettings(epochs=3, batch=16, patience=2), progress=False)
+                                settings=ProbeSettings(epochs=3, batch=16, patience=2, loss="balanced"),
+                                progress=False)
     assert report["background"] == "motion" and 0 <= report["test_frames_in_view"] <= 1
     tpc, dreamer = report["checkpoints"]["tpc.safetensors"], report["checkpoints"]["dreamer.safetensors"]
     assert tpc["own_decoder"] is None and "probe_vs_own_decoder" not in tpc
     assert dreamer["own_decoder"]["frames"] == tpc["errors"]["frames"] == 21  # the same held-out frames
     assert dreamer["probe_vs_own_decoder"] == pytest.approx(dreamer["errors"]["mse"] / dreamer["own_decoder"]["mse"])
     assert tpc["baseline"] == dreamer["baseline"]
+    # a state probe on the same latents: held-out R^2 per state dimension, by both probe kinds
+    assert set(tpc["state_r2"]) == {"linear", "mlp"} and list(tpc["state_r2"]["mlp"])[0] == "position[0]"
+    assert all(v is None or v <= 1 for r in tpc["state_r2"].values() for v in r.values())
     for path in copies:
         probe, meta = load_probe(probe_path(path, "motion"))
         assert meta["policy"] == "tpc.safetensors" and meta["fit"]["epochs"] <= 3
+        assert meta["settings"]["loss"] == "balanced"
+    assert "`--loss balanced`" in markdown(report) and "| probe bg | mean frame bg |" in markdown(report)
     after = load_agent(copies[1]).state_dict()
     assert all(torch.equal(before[k], v) for k, v in after.items())
     with pytest.raises(ValueError, match="more episodes"):

@@ -300,6 +300,27 @@ def test_probes_grid_and_region_errors(ctx):
         assert min(fg, bg) - 1e-4 <= frame <= max(fg, bg) + 1e-4, (method, fg, bg, frame)
 
 
+def test_probe_fitted_in_the_page_weighs_the_agent_under_the_random_background(ctx, monkeypatch):
+    """Without a shipped probe the page fits one on the checkpoint's episodes: with the balanced loss (and the
+    episodes' agent masks) under the random background, as the shipped random-background probes; whole-frame
+    MSE elsewhere."""
+    from app import analysis_api as api
+
+    calls = []
+    real = api.fit_probe
+
+    def spy(agent, obs, action, masks=None, loss="mse"):
+        calls.append((loss, [m.shape for m in masks], [o.shape[:-1] for o in obs]))
+        return real(agent, obs, action, masks, loss)
+
+    monkeypatch.setattr(api, "fit_probe", spy)
+    session = Session(ctx.catalog)
+    for background in ("random", "motion"):
+        assert session.probe(path_of(ctx, "tpc"), background) is not None
+    assert [loss for loss, *_ in calls] == ["balanced", "mse"]
+    assert all(m == o for _, masks, obs in calls for m, o in zip(masks, obs, strict=True))
+
+
 def test_reward_weight_view(ctx):
     assert h.reward_scales(ctx) == ["1"]
     fig, status = quiet(h.reward_weight, ctx, "1")

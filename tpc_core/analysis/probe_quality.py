@@ -8,7 +8,10 @@ checkpoint (``<stem>.probe-<background>.safetensors``, what the app loads) and s
 - against the mean-frame baseline (a probe that ignores its input): the probe's foreground error should be at
   most half of it where the latent holds the agent;
 - for Dreamer, against Dreamer's own decoder on the same frames: within 1.5x means the probe is not the
-  bottleneck, so a probe's failure on another method's latent is the latent's.
+  bottleneck, so a probe's failure on another method's latent is the latent's;
+- beside it, a state probe on the same latents and episodes (:mod:`~tpc_core.analysis.state_probe`, held-out
+  R^2 per state dimension): a latent that holds the agent's state while its pixel probe draws no agent points
+  at the pixel probe.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from .probes import (
     ProbeSettings,
     fit_probe,
     mean_frame_errors,
+    paired_like,
     probe_errors,
     probe_path,
     probe_training_data,
@@ -33,6 +37,7 @@ from .probes import (
     save_probe,
 )
 from .rollouts import collect_rollouts, filter_frames, rerender
+from .state_probe import PROBE_KINDS, state_probe_r2, state_targets
 
 IN_VIEW_PIXELS = 20  # a frame shows the agent when at least this many pixels are foreground
 
@@ -69,6 +74,7 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
                               "test_episodes": test_episodes, "seed": seed, "test_frames_in_view": in_view,
                               "settings": dataclasses.asdict(settings), "checkpoints": {}}
     baseline = dataclasses.asdict(mean_frame_errors(frames[fit], frames[test], masks[test]))
+    targets = state_targets(driver.cfg.env, rollout.physics)
     for path in checkpoints:
         agent = load_agent(path)
         if agent.cfg.env.task != driver.cfg.env.task:
@@ -78,14 +84,19 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
         feats = latents.features(settings.feature)
         fit_feats, fit_frames = probe_training_data(latents.episodes(fit), frames[fit], settings)
         probe, info = fit_probe(fit_feats, fit_frames, settings, default_depth=agent.cfg.model.depth,
-                                default_precision=agent.precision.name, progress=progress)
+                                default_precision=agent.precision.name, progress=progress,
+                                masks=paired_like(masks[fit], settings))
         errors = dataclasses.asdict(probe_errors(probe, feats[test], frames[test], masks[test]))
         prior_feats, _ = probe_training_data(latents.episodes(test), frames[test],
                                              dataclasses.replace(settings, with_prior=True))
         steps = frames.shape[1]
         prior_errors = dataclasses.asdict(probe_errors(probe, prior_feats[:, steps:], frames[test], masks[test]))
+        r2 = {kind: state_probe_r2(feats, targets.values, np.arange(episodes - test_episodes),
+                                   np.arange(episodes - test_episodes, episodes), kind=kind) for kind in PROBE_KINDS}
         row = {"method": agent.cfg.method, "fit": info, "errors": errors, "prior_errors": prior_errors,
                "baseline": baseline,
+               "state_r2": {kind: {n: None if np.isnan(v) else round(float(v), 4)
+                                   for n, v in zip(targets.names, r, strict=True)} for kind, r in r2.items()},
                "foreground_vs_baseline": errors["foreground"] / baseline["foreground"],
                "own_decoder": own_decoder_errors(agent, feats[test], frames[test], masks[test])}
         if row["own_decoder"] is not None:
@@ -102,18 +113,37 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
 
 def markdown(report: dict[str, Any]) -> str:
     """A report of :func:`fit_shipped_probes` as a table with the two targets' verdicts."""
+    loss = report.get("settings", {}).get("loss", "mse")
+    fitted = ("the mean of the agent's and the background's pixel MSE (`--loss balanced`)" if loss == "balanced"
+              else "whole-frame pixel MSE")
     lines = [f"Background `{report['background']}`, episodes of `{report['policy']}`; "
-             f"{report['test_frames_in_view']:.0%} of the scored frames show the agent. Errors are pixel MSE in "
-             "the model's input scale on the scored episodes.", "",
-             "| checkpoint | probe fg | mean frame fg | fg / mean frame (target <= 0.5) | probe / Dreamer's own "
-             "decoder (target <= 1.5) | epochs (stop) | fit time |", "|---|---|---|---|---|---|---|"]
+             f"{report['test_frames_in_view']:.0%} of the scored frames show the agent. Probes fitted on {fitted}; "
+             "errors are pixel MSE in the model's input scale on the scored episodes, over the agent's (fg) and "
+             "the background's (bg) pixels.", "",
+             "| checkpoint | probe fg | mean frame fg | fg / mean frame (target <= 0.5) | probe bg | mean frame bg | "
+             "probe / Dreamer's own decoder (target <= 1.5) | state R^2 (MLP, first dim / mean) | epochs (stop) | "
+             "fit time |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, row in report["checkpoints"].items():
         ratio = row["foreground_vs_baseline"]
         own = row.get("probe_vs_own_decoder")
         own_text = "-" if own is None else (f"{own:.2f} (own decoder {row['own_decoder']['mse']:.4f}, probe "
                                             f"{row['errors']['mse']:.4f}) {'holds' if own <= 1.5 else 'misses'}")
         lines.append(f"| `{name}` | {row['errors']['foreground']:.4f} | {row['baseline']['foreground']:.4f} | "
-                     f"{ratio:.2f} {'holds' if ratio <= 0.5 else 'misses'} | {own_text} | "
+                     f"{ratio:.2f} {'holds' if ratio <= 0.5 else 'misses'} | {row['errors']['background']:.4f} | "
+                     f"{row['baseline']['background']:.4f} | {own_text} | {_r2_text(row)} | "
                      f"{row['fit']['epochs']} ({row['fit']['stopped']}, best {row['fit']['best_epoch']}) | "
                      f"{row['fit']['seconds'] / 60:.0f} min |")
     return "\n".join(lines)
+
+
+def _r2_text(row: dict[str, Any]) -> str:
+    """The MLP state probe's held-out R^2 of the first state dimension (cartpole: the cart position) and the
+    mean over dimensions; "-" in reports from before it was measured."""
+    r2 = row.get("state_r2", {}).get("mlp")
+    if not r2:
+        return "-"
+    known = [v for v in r2.values() if v is not None]
+    if not known:
+        return "-"
+    first, value = next(iter(r2.items()))
+    return f"{first} {'-' if value is None else f'{value:.2f}'} / {np.mean(known):.2f}"

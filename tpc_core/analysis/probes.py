@@ -29,6 +29,7 @@ from ..precision import Precision, resolve
 
 PROBE_FORMAT = "tpc-probe"
 PROBE_VERSION = 1  # the file layout; the fit's settings and curves are in its metadata
+PROBE_LOSSES = ("mse", "balanced")  # ProbeSettings.loss
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,8 @@ class ProbeSettings:
     is measured, and the fit stops once it has not improved by ``min_delta`` (relative) for ``patience`` epochs
     or after ``epochs``; the weights of the best held-out epoch are kept. ``max_frames`` subsamples the training
     frames (uniformly, seeded). ``depth`` 0 = the checkpoint's model depth, the size of Dreamer's own decoder.
+    ``loss`` "balanced" fits (and stops on) the mean of the agent's and the background's pixel MSE instead of
+    the whole frame's (see :func:`fit_probe`).
     """
 
     epochs: int = 100
@@ -54,6 +57,7 @@ class ProbeSettings:
     patience: int = 4
     min_delta: float = 0.01
     with_prior: bool = True  # also fit on the one-step prior's features of every frame (see probe_training_data)
+    loss: str = "mse"  # mse: every pixel alike | balanced: the agent's and the background's MSE alike (needs masks)
 
 
 @dataclass(frozen=True)
@@ -130,11 +134,21 @@ def probe_training_data(latents: Any, frames: np.ndarray, settings: ProbeSetting
     features, 0.163 on one-step prior features, against 0.127 for the mean frame).
     """
     feats = latents.features(settings.feature)
-    if not settings.with_prior or settings.feature == "deter":
+    if not _pairs_prior(settings):
         return feats, frames
     prior = latents.prior_mean if settings.feature == "code" else np.concatenate(
         [latents.prior_mean, latents.deter], -1)
-    return np.concatenate([feats, prior], 1), np.concatenate([frames, frames], 1)
+    return np.concatenate([feats, prior], 1), paired_like(frames, settings)
+
+
+def _pairs_prior(settings: ProbeSettings) -> bool:
+    return settings.with_prior and settings.feature != "deter"
+
+
+def paired_like(per_frame: np.ndarray, settings: ProbeSettings) -> np.ndarray:
+    """A per-frame array ``(N, T, ...)`` (frames, agent masks) laid out as :func:`probe_training_data` lays out
+    its features: twice along time where the prior's features are appended."""
+    return np.concatenate([per_frame, per_frame], 1) if _pairs_prior(settings) else per_frame
 
 
 def held_out_split(features: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:
@@ -152,30 +166,61 @@ def held_out_split(features: np.ndarray, share: float) -> tuple[np.ndarray, np.n
     return np.arange(cut), np.arange(cut, n)
 
 
-def _mse(probe: Probe, feats: torch.Tensor, frames: torch.Tensor, channels_last: bool, chunk: int = 256) -> float:
-    total = 0.0
+def _region_sums(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """``[sum, count]`` of squared errors per region: one row (every pixel) without ``mask``, else the agent's
+    row (``mask`` True) and the background's; each pixel's error is its mean over the channels."""
+    err = (pred - target).square().mean(1)  # (M, H, W)
+    if mask is None:
+        return torch.stack([err.sum(), torch.tensor(float(err.numel()))])[None]
+    fg = mask.to(err.dtype)
+    n_fg = fg.sum()
+    return torch.stack([torch.stack([(err * fg).sum(), n_fg]),
+                        torch.stack([(err * (1 - fg)).sum(), fg.numel() - n_fg])])
+
+
+def _loss(sums: torch.Tensor) -> torch.Tensor:
+    """The fit's loss from :func:`_region_sums`: the mean of the regions' MSEs (regions without pixels left
+    out), i.e. plain pixel MSE without a mask and the balanced loss with one."""
+    present = sums[:, 1] > 0
+    return (sums[present, 0] / sums[present, 1]).mean()
+
+
+def _held_loss(probe: Probe, feats: torch.Tensor, frames: torch.Tensor, masks: torch.Tensor | None,
+               channels_last: bool, chunk: int = 256) -> float:
+    """The fit's loss over all held-out frames (region sums accumulated over chunks)."""
+    total = torch.zeros(1 if masks is None else 2, 2, dtype=torch.float64)
     with torch.no_grad():
         for i in range(0, len(feats), chunk):
             target = preprocess(frames[i:i + chunk])
             if channels_last:
                 target = target.contiguous(memory_format=torch.channels_last)
-            total += float((probe(feats[i:i + chunk]) - target).square().mean()) * len(target)
-    return total / max(1, len(feats))
+            total += _region_sums(probe(feats[i:i + chunk]), target,
+                                  None if masks is None else masks[i:i + chunk]).double()
+    return float(_loss(total)) if len(feats) else 0.0
 
 
 def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings = ProbeSettings(),
-              default_depth: int = 16, default_precision: str = "fp32", progress: bool = False
-              ) -> tuple[Probe, dict[str, Any]]:
+              default_depth: int = 16, default_precision: str = "fp32", progress: bool = False,
+              masks: np.ndarray | None = None) -> tuple[Probe, dict[str, Any]]:
     """Fit a probe to reconstruct ``frames (..., 64, 64, 3)`` from detached ``features (..., F)`` by MSE
     (the Gaussian log-likelihood of Dreamer's decoder up to constants), stopping on a held-out plateau
-    (:class:`ProbeSettings`). Returns the probe and fit info: per-epoch ``train_mse`` and ``held_mse``, the
-    ``best_epoch`` kept and why the fit ``stopped``.
+    (:class:`ProbeSettings`). Returns the probe and fit info: per-epoch ``train_mse`` and ``held_mse`` (the
+    fit's loss), the ``best_epoch`` kept and why the fit ``stopped``.
+
+    ``settings.loss = "balanced"`` needs the agent ``masks (..., 64, 64)`` of the frames and weighs the agent's
+    pixel MSE and the background's alike. Where the background is a new natural image every step it covers
+    ~99% of the pixels, so whole-frame MSE (and its held-out plateau) is set by the background alone and a
+    probe stops before it draws the cart, whatever the latent holds about it.
 
     ``default_depth``/``default_precision`` (the checkpoint's) apply where the settings say 0/auto; ``auto``
     is resolved on this machine as training resolves it (:func:`tpc_core.precision.resolve`).
     """
+    if settings.loss not in PROBE_LOSSES:
+        raise ValueError(f"probe loss must be one of {PROBE_LOSSES}, got {settings.loss!r}")
+    if settings.loss == "balanced" and masks is None:
+        raise ValueError("the balanced probe loss needs the frames' agent masks")
     fit_idx, held_idx = held_out_split(features, settings.held_out)
-    f, x, _ = _flat(features, frames)
+    f, x, m = _flat(features, frames, masks if settings.loss == "balanced" else None)
     precision = resolve(default_precision if settings.precision == "auto" else settings.precision)
     channels_last = Precision(precision).channels_last
     if len(fit_idx) < 2:
@@ -201,6 +246,7 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
     probe.feat_std.copy_(feats.std(0).clamp_min(1e-6) if len(feats) > 1 else torch.ones(f.shape[-1]))
     opt = torch.optim.Adam(probe.parameters(), lr=settings.lr)
     frames_t, held_frames = torch.as_tensor(x[fit_idx]), torch.as_tensor(x[held_idx])
+    masks_t, held_masks = (None, None) if m is None else (torch.as_tensor(m[fit_idx]), torch.as_tensor(m[held_idx]))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -221,7 +267,7 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
                 target = preprocess(frames_t[idx])
                 if channels_last:
                     target = target.contiguous(memory_format=torch.channels_last)
-                loss = (probe(feats[idx]) - target).square().mean()
+                loss = _loss(_region_sums(probe(feats[idx]), target, None if masks_t is None else masks_t[idx]))
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -230,7 +276,7 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
             if not len(held_idx):
                 continue
             probe.eval()
-            held.append(_mse(probe, held_feats, held_frames, channels_last))
+            held.append(_held_loss(probe, held_feats, held_frames, held_masks, channels_last))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(train=f"{losses[-1]:.4f}", held=f"{held[-1]:.4f}")

@@ -25,7 +25,8 @@ the 15 legacy clips (where only TPC was trained at 1000: that row compares it wi
 the paper's protocol). The corpus rows of (b) add the generalisation target: TPC's test-split return at least
 75% of its train-split return (``evaluate_checkpoints.py --splits train test``); (d) on the corpus compares SPC
 and TPC at lambda4 = 1000. Claim (c) on the online random-background models reads ``assets/probes/
-quality_cartpole_random.json`` (``scripts/fit_probes.py``).
+quality_cartpole_random.json`` (``scripts/fit_probes.py --loss balanced``: the probes weigh the agent's pixels as
+the background's, which covers ~99% of a frame; with whole-frame MSE no probe drew the cart, docs/EXPERIMENTS.md).
 
 The cheetah_run rows (``checkpoints/cheetah/``, ``sweeps/cheetah.toml``; one seed per method) repeat (a) on the
 standard background and (b) on the corpus with both methods at the paper's lambda4 for that task, 100.
@@ -170,7 +171,8 @@ def online_probe_claim(quality: Path) -> tuple[str, str]:
     base = next(iter(doc["checkpoints"].values()))["baseline"] if doc["checkpoints"] else None
     if base:
         text += (f" (mean frame: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
-                 f"{doc['test_frames_in_view']:.0%} of the test frames show the cart)")
+                 f"{doc['test_frames_in_view']:.0%} of the test frames show the cart; probes fitted on the "
+                 f"{doc.get('settings', {}).get('loss', 'mse')} loss)")
     if "tpc" not in errs or "dreamer" not in errs:
         return text, "n/a"
 

@@ -159,6 +159,8 @@ def test_balanced_probe_loss_weighs_the_agent_as_the_background() -> None:
     assert fg["balanced"] < 0.3 * base.foreground and fg["balanced"] < 0.3 * fg["mse"], (fg, base.foreground)
     with pytest.raises(ValueError, match="needs the frames' agent masks"):
         fit_probe(feats[:8], frames[:8], ProbeSettings(epochs=1, loss="balanced"))
+    with pytest.raises(ValueError, match="do not match the frames"):
+        fit_probe(feats[:8], frames[:8], ProbeSettings(epochs=1, loss="balanced"), masks=masks[:8, :32])
     with pytest.raises(ValueError, match="probe loss must be one of"):
         fit_probe(feats[:8], frames[:8], ProbeSettings(epochs=1, loss="l1"))
 

@@ -221,6 +221,8 @@ def fit_probe(features: np.ndarray, frames: np.ndarray, settings: ProbeSettings 
         raise ValueError("the balanced probe loss needs the frames' agent masks")
     fit_idx, held_idx = held_out_split(features, settings.held_out)
     f, x, m = _flat(features, frames, masks if settings.loss == "balanced" else None)
+    if m is not None and m.shape != x.shape[:3]:
+        raise ValueError(f"masks {masks.shape} do not match the frames {frames.shape}")
     precision = resolve(default_precision if settings.precision == "auto" else settings.precision)
     channels_last = Precision(precision).channels_last
     if len(fit_idx) < 2:

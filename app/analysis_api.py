@@ -83,6 +83,8 @@ class ProbeStudy:
     truth: np.ndarray  # (N, 64, 64, 3) uint8
     rows: tuple[ProbeRow, ...]
     foreground_fraction: float
+    driver: str = ""  # the label of the checkpoint whose policy ran the episode
+    rerendered: bool = False  # recorded on the standard background and rendered again under the one studied
 
 
 def features(agent: Any, obs: np.ndarray, action: np.ndarray) -> Any:
@@ -99,6 +101,7 @@ class FeatureProbe:
     probe: Any
     kind: str  # feat | code | deter
     code_dim: int
+    policy: str | None = None  # a shipped probe's: the checkpoint file whose episodes it was fitted on
 
     def decode(self, feat: np.ndarray) -> np.ndarray:
         if self.kind == "code":
@@ -127,7 +130,9 @@ def load_saved_probe(checkpoint: str | Path, background: str, agent: Any) -> Fea
     settings = meta.get("settings")
     kind = settings.get("feature", "feat") if isinstance(settings, dict) else "feat"
     dims = {"feat": rssm.feat_dim, "code": rssm.code_dim, "deter": rssm.deter_dim}
-    return FeatureProbe(probe, kind, rssm.code_dim) if dims.get(kind) == probe.feat_dim else None
+    policy = meta.get("policy")
+    return (FeatureProbe(probe, kind, rssm.code_dim, policy if isinstance(policy, str) else None)
+            if dims.get(kind) == probe.feat_dim else None)
 
 
 def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray],

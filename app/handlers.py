@@ -281,8 +281,11 @@ def probes(ctx: AppContext, paths: Any, background: Any, seed: Any, steps: Any, 
     picture = video.with_row_labels(picture, ["truth", *[r.method for r in study.rows]])
     table = "\n".join(f"| {r.method} | {r.foreground:.4f} | {r.background:.4f} | {r.mse:.4f} | {r.label} |"
                       for r in study.rows)
+    shown = (f"an episode of {study.driver}'s policy recorded on the standard background and rendered under "
+             f"`{background}` (test clips; the kind of frames the shipped probes were fitted on)"
+             if study.rerendered else f"a held-out episode of {study.driver}'s policy (test clips)")
     status = (f"Probe decoders fitted after training on detached latents (`{background}` background, train "
-              f"clips), shown on a held-out episode (test clips); the agent covers "
+              f"clips), shown on {shown}; the agent covers "
               f"{100 * study.foreground_fraction:.0f}% of the pixels. Columns: steps "
               f"{', '.join(map(str, study.steps))}.\n\n| method | foreground MSE | background MSE | "
               f"frame MSE | checkpoint |\n|---|---|---|---|---|\n{table}")

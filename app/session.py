@@ -9,6 +9,7 @@ The numbers come from ``tpc_core.analysis`` through :mod:`app.analysis_api`.
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import sys
 import threading
@@ -339,13 +340,31 @@ class Session:
         driver, background, split, seed, steps = self.check_rollout_args(infos[0].path, background, "test", seed,
                                                                           steps)
         _same_task(infos)
-        _say(progress, "running the policy on held-out clips")
-        episode = self.episode(driver.path, background, split, seed, steps)
         probes = [self.probe(i.path, background, progress) for i in infos]
+        policy = self._probe_policy(probes[0], driver)
+        _say(progress, "running the policy on held-out clips")
+        if policy is None:  # the first checkpoint's own policy under the background studied
+            episode = self.episode(driver.path, background, split, seed, steps)
+            obs = episode.obs
+        else:  # the frames the shipped probe was fitted and scored on: that policy's, rendered again
+            driver = policy
+            episode = self.episode(driver.path, "none", split, seed, steps)
+            obs = self.rendered(episode, driver, background)
         agents = [self.catalog.agent(i.path) for i in infos]
         _say(progress, "reconstructing")
-        return api.probe_study([i.method for i in infos], [i.label for i in infos], agents, probes, episode.obs,
-                               episode.mask, episode.action, PROBE_FRAMES)
+        study = api.probe_study([i.method for i in infos], [i.label for i in infos], agents, probes, obs,
+                                episode.mask, episode.action, PROBE_FRAMES)
+        return dataclasses.replace(study, driver=driver.label, rerendered=policy is not None)
+
+    def _probe_policy(self, probe: Any, first: CheckpointInfo) -> CheckpointInfo | None:
+        """The listed checkpoint (of ``first``'s task; top level first) whose episodes a shipped probe was
+        fitted on: scripts/fit_probes.py records a competent policy's episodes on the standard background,
+        rendered again under the studied one, so the agent is in view; None for probes fitted in the page."""
+        name = getattr(probe, "policy", None)
+        if not name:
+            return None
+        matches = [i for i in self.catalog.checkpoints() if Path(i.path).name == name and i.task == first.task]
+        return min(matches, key=lambda i: (i.name.count("/"), i.name), default=None)
 
 
 def _say(progress: Progress | None, what: str) -> None:

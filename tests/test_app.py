@@ -321,6 +321,33 @@ def test_probe_fitted_in_the_page_weighs_the_agent_under_the_random_background(c
     assert all(m == o for _, masks, obs in calls for m, o in zip(masks, obs, strict=True))
 
 
+def test_probes_show_the_episodes_a_shipped_probe_was_fitted_on(debug_checkpoints, tmp_path):
+    """Shipped probes (scripts/fit_probes.py) name the policy whose episodes they were fitted on: the Probes tab
+    runs that policy on the standard background and renders its states again under the background studied,
+    and says so; with probes fitted in the page it runs the first checkpoint's own policy."""
+    import torch
+
+    from tpc_core.analysis.probe_quality import fit_shipped_probes
+    from tpc_core.analysis.probes import ProbeSettings
+
+    torch.set_num_threads(1)
+    made = debug_checkpoints(tmp_path / "checkpoints", ("tpc", "dreamer"))
+    fit_shipped_probes([made["tpc"], made["dreamer"]], "motion", made["dreamer"], episodes=3, test_episodes=1,
+                       settings=ProbeSettings(epochs=1, batch=16), progress=False)
+    ctx = make_ctx(tmp_path / "checkpoints", tmp_path / "runs")
+    paths = [str(made["tpc"]), str(made["dreamer"])]
+    study = ctx.session.probes(paths, "motion", 2, 12)
+    dreamer = ctx.catalog.info(str(made["dreamer"]))
+    assert study.rerendered and study.driver == dreamer.label
+    episode = ctx.session.episode(dreamer.path, "none", "test", 2, 12)
+    assert np.array_equal(study.truth, ctx.session.rendered(episode, dreamer, "motion")[study.steps])
+    _, status = quiet(h.probes, ctx, paths, "motion", 2, 12)
+    assert f"an episode of {dreamer.label}'s policy recorded on the standard background" in status
+    # no shipped probe under this background: the first checkpoint's own policy, under it
+    study = ctx.session.probes(paths, "none", 2, 12)
+    assert not study.rerendered and study.driver == ctx.catalog.info(str(made["tpc"])).label
+
+
 def test_reward_weight_view(ctx):
     assert h.reward_scales(ctx) == ["1"]
     fig, status = quiet(h.reward_weight, ctx, "1")

@@ -471,6 +471,10 @@ def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoi
     assert dreamer["own_decoder"]["frames"] == tpc["errors"]["frames"] == 21  # the same held-out frames
     assert dreamer["probe_vs_own_decoder"] == pytest.approx(dreamer["errors"]["mse"] / dreamer["own_decoder"]["mse"])
     assert tpc["baseline"] == dreamer["baseline"]
+    # the region errors also over only the scored frames that show the agent
+    shown = round(report["test_frames_in_view"] * 21)
+    in_view = report["baseline_in_view"] or {}
+    assert (tpc["errors_in_view"] or {}).get("frames", 0) == shown == in_view.get("frames", 0)
     # a state probe on the same latents: held-out R^2 per state dimension, by both probe kinds
     assert set(tpc["state_r2"]) == {"linear", "mlp"} and list(tpc["state_r2"]["mlp"])[0] == "position[0]"
     assert all(v is None or v <= 1 for r in tpc["state_r2"].values() for v in r.values())

@@ -279,6 +279,15 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
     f = next(v for c, v in rows.items() if c.startswith("(f)"))
     assert f == ("tpc_separate_reward 60.0 (n=1, 1 episode each); tpc 150.0 (n=1, 1 episode each)", "does not hold")
     assert cl.online_probe_claim(tmp_path / "missing.json")[1] == "n/a"
+    # reports that keep the errors over the frames that show the cart are read there
+    doc = json.loads(quality.read_text())
+    doc["baseline_in_view"] = {"foreground": 0.07, "background": 0.06}
+    doc["checkpoints"]["tpc_r"]["errors_in_view"] = {"foreground": 0.03, "background": 0.02}
+    doc["checkpoints"]["dreamer_r"]["errors_in_view"] = {"foreground": 0.04, "background": 0.02}
+    quality.write_text(json.dumps(doc))
+    text, verdict = cl.online_probe_claim(quality)
+    assert verdict == "does not hold" and "tpc fg 0.0300 / bg 0.0200" in text and "fg 0.0700 / bg 0.0600" in text
+    assert "over the 90% of the test frames that show the cart" in text
 
 
 def test_results_table_shows_cards_and_current_many_episode_evaluations(scripts, tmp_path):

@@ -69,11 +69,14 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
     else:
         frames, masks = rerender(driver.cfg.env, rollout.physics, background, "train", seed)
     fit, test = slice(0, episodes - test_episodes), slice(episodes - test_episodes, episodes)
-    in_view = float((masks[test].reshape(-1, masks.shape[-2] * masks.shape[-1]).sum(-1) >= IN_VIEW_PIXELS).mean())
+    view = masks[test].reshape(*masks[test].shape[:2], -1).sum(-1) >= IN_VIEW_PIXELS  # (episodes, steps)
     report: dict[str, Any] = {"background": background, "policy": Path(policy).name, "episodes": episodes,
-                              "test_episodes": test_episodes, "seed": seed, "test_frames_in_view": in_view,
+                              "test_episodes": test_episodes, "seed": seed, "test_frames_in_view": float(view.mean()),
                               "settings": dataclasses.asdict(settings), "checkpoints": {}}
     baseline = dataclasses.asdict(mean_frame_errors(frames[fit], frames[test], masks[test]))
+    # the same errors over only the scored frames that show the agent (None when none does)
+    report["baseline_in_view"] = (dataclasses.asdict(mean_frame_errors(frames[fit], frames[test][view],
+                                                                       masks[test][view])) if view.any() else None)
     targets = state_targets(driver.cfg.env, rollout.physics)
     for path in checkpoints:
         agent = load_agent(path)
@@ -87,14 +90,16 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
                                 default_precision=agent.precision.name, progress=progress,
                                 masks=paired_like(masks[fit], settings))
         errors = dataclasses.asdict(probe_errors(probe, feats[test], frames[test], masks[test]))
+        errors_in_view = (dataclasses.asdict(probe_errors(probe, feats[test][view], frames[test][view],
+                                                          masks[test][view])) if view.any() else None)
         prior_feats, _ = probe_training_data(latents.episodes(test), frames[test],
                                              dataclasses.replace(settings, with_prior=True))
         steps = frames.shape[1]
         prior_errors = dataclasses.asdict(probe_errors(probe, prior_feats[:, steps:], frames[test], masks[test]))
         r2 = {kind: state_probe_r2(feats, targets.values, np.arange(episodes - test_episodes),
                                    np.arange(episodes - test_episodes, episodes), kind=kind) for kind in PROBE_KINDS}
-        row = {"method": agent.cfg.method, "fit": info, "errors": errors, "prior_errors": prior_errors,
-               "baseline": baseline,
+        row = {"method": agent.cfg.method, "fit": info, "errors": errors, "errors_in_view": errors_in_view,
+               "prior_errors": prior_errors, "baseline": baseline,
                "state_r2": {kind: {n: None if np.isnan(v) else round(float(v), 4)
                                    for n, v in zip(targets.names, r, strict=True)} for kind, r in r2.items()},
                "foreground_vs_baseline": errors["foreground"] / baseline["foreground"],
@@ -112,25 +117,30 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
 
 
 def markdown(report: dict[str, Any]) -> str:
-    """A report of :func:`fit_shipped_probes` as a table with the two targets' verdicts."""
+    """A report of :func:`fit_shipped_probes` as a table with the two targets' verdicts: region errors over the
+    scored frames that show the agent (over all of them in reports from before that was measured)."""
     loss = report.get("settings", {}).get("loss", "mse")
     fitted = ("the mean of the agent's and the background's pixel MSE (`--loss balanced`)" if loss == "balanced"
               else "whole-frame pixel MSE")
+    rows = report["checkpoints"]
+    in_view = report.get("baseline_in_view") is not None and all(r.get("errors_in_view") for r in rows.values())
     lines = [f"Background `{report['background']}`, episodes of `{report['policy']}`; "
              f"{report['test_frames_in_view']:.0%} of the scored frames show the agent. Probes fitted on {fitted}; "
-             "errors are pixel MSE in the model's input scale on the scored episodes, over the agent's (fg) and "
-             "the background's (bg) pixels.", "",
+             "errors are pixel MSE in the model's input scale over the agent's (fg) and the background's (bg) "
+             f"pixels of {'the scored frames that show the agent' if in_view else 'all scored frames'} (Dreamer's "
+             "own decoder: whole frames).", "",
              "| checkpoint | probe fg | mean frame fg | fg / mean frame (target <= 0.5) | probe bg | mean frame bg | "
              "probe / Dreamer's own decoder (target <= 1.5) | state R^2 (MLP, first dim / mean) | epochs (stop) | "
              "fit time |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, row in report["checkpoints"].items():
-        ratio = row["foreground_vs_baseline"]
+    for name, row in rows.items():
+        err, base = (row["errors_in_view"], report["baseline_in_view"]) if in_view else (row["errors"], row["baseline"])
+        ratio = err["foreground"] / base["foreground"]
         own = row.get("probe_vs_own_decoder")
         own_text = "-" if own is None else (f"{own:.2f} (own decoder {row['own_decoder']['mse']:.4f}, probe "
                                             f"{row['errors']['mse']:.4f}) {'holds' if own <= 1.5 else 'misses'}")
-        lines.append(f"| `{name}` | {row['errors']['foreground']:.4f} | {row['baseline']['foreground']:.4f} | "
-                     f"{ratio:.2f} {'holds' if ratio <= 0.5 else 'misses'} | {row['errors']['background']:.4f} | "
-                     f"{row['baseline']['background']:.4f} | {own_text} | {_r2_text(row)} | "
+        lines.append(f"| `{name}` | {err['foreground']:.4f} | {base['foreground']:.4f} | "
+                     f"{ratio:.2f} {'holds' if ratio <= 0.5 else 'misses'} | {err['background']:.4f} | "
+                     f"{base['background']:.4f} | {own_text} | {_r2_text(row)} | "
                      f"{row['fit']['epochs']} ({row['fit']['stopped']}, best {row['fit']['best_epoch']}) | "
                      f"{row['fit']['seconds'] / 60:.0f} min |")
     return "\n".join(lines)

@@ -159,20 +159,24 @@ def probe_claim(analysis: Path) -> tuple[str, str]:
 
 
 def online_probe_claim(quality: Path) -> tuple[str, str]:
-    """Claim (c) on the online random-background models: the probes of ``scripts/fit_probes.py``."""
+    """Claim (c) on the online random-background models: the probes of ``scripts/fit_probes.py``, their errors
+    over the scored frames that show the cart (over all scored frames in reports from before that was kept)."""
     if not quality.exists():
         return "not measured yet (needs the online random-background runs)", "n/a"
     doc = json.loads(quality.read_text())
+    rows = list(doc["checkpoints"].values())
+    in_view = doc.get("baseline_in_view") is not None and all(r.get("errors_in_view") for r in rows)
     errs: dict[str, list[dict]] = {}
-    for row in doc["checkpoints"].values():
-        errs.setdefault(row["method"], []).append(row["errors"])
+    for row in rows:
+        errs.setdefault(row["method"], []).append(row["errors_in_view"] if in_view else row["errors"])
     text = "; ".join(f"{m} fg {np.mean([e['foreground'] for e in es]):.4f} / bg "
                      f"{np.mean([e['background'] for e in es]):.4f} (n={len(es)})" for m, es in errs.items())
-    base = next(iter(doc["checkpoints"].values()))["baseline"] if doc["checkpoints"] else None
+    base = doc["baseline_in_view"] if in_view else rows[0]["baseline"] if rows else None
     if base:
-        text += (f" (mean frame: fg {base['foreground']:.4f} / bg {base['background']:.4f}; "
-                 f"{doc['test_frames_in_view']:.0%} of the test frames show the cart; probes fitted on the "
-                 f"{doc.get('settings', {}).get('loss', 'mse')} loss)")
+        shown = (f"over the {doc['test_frames_in_view']:.0%} of the test frames that show the cart" if in_view
+                 else f"{doc['test_frames_in_view']:.0%} of the test frames show the cart")
+        text += (f" (mean frame: fg {base['foreground']:.4f} / bg {base['background']:.4f}; {shown}; probes "
+                 f"fitted on the {doc.get('settings', {}).get('loss', 'mse')} loss)")
     if "tpc" not in errs or "dreamer" not in errs:
         return text, "n/a"
 

@@ -354,7 +354,7 @@ class Session:
         _say(progress, "reconstructing")
         study = api.probe_study([i.method for i in infos], [i.label for i in infos], agents, probes, obs,
                                 episode.mask, episode.action, PROBE_FRAMES)
-        return dataclasses.replace(study, driver=driver.label, rerendered=policy is not None)
+        return dataclasses.replace(study, driver=driver.label, rerendered=policy is not None and background != "none")
 
     def _probe_policy(self, probe: Any, first: CheckpointInfo) -> CheckpointInfo | None:
         """The listed checkpoint (of ``first``'s task; top level first) whose episodes a shipped probe was

@@ -75,8 +75,9 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
                               "settings": dataclasses.asdict(settings), "checkpoints": {}}
     baseline = dataclasses.asdict(mean_frame_errors(frames[fit], frames[test], masks[test]))
     # the same errors over only the scored frames that show the agent (None when none does)
-    report["baseline_in_view"] = (dataclasses.asdict(mean_frame_errors(frames[fit], frames[test][view],
-                                                                       masks[test][view])) if view.any() else None)
+    view_frames, view_masks = frames[test][view], masks[test][view]
+    report["baseline_in_view"] = (dataclasses.asdict(mean_frame_errors(frames[fit], view_frames, view_masks))
+                                  if view.any() else None)
     targets = state_targets(driver.cfg.env, rollout.physics)
     for path in checkpoints:
         agent = load_agent(path)
@@ -90,8 +91,8 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
                                 default_precision=agent.precision.name, progress=progress,
                                 masks=paired_like(masks[fit], settings))
         errors = dataclasses.asdict(probe_errors(probe, feats[test], frames[test], masks[test]))
-        errors_in_view = (dataclasses.asdict(probe_errors(probe, feats[test][view], frames[test][view],
-                                                          masks[test][view])) if view.any() else None)
+        errors_in_view = (dataclasses.asdict(probe_errors(probe, feats[test][view], view_frames, view_masks))
+                          if view.any() else None)
         prior_feats, _ = probe_training_data(latents.episodes(test), frames[test],
                                              dataclasses.replace(settings, with_prior=True))
         steps = frames.shape[1]
@@ -123,7 +124,7 @@ def markdown(report: dict[str, Any]) -> str:
     fitted = ("the mean of the agent's and the background's pixel MSE (`--loss balanced`)" if loss == "balanced"
               else "whole-frame pixel MSE")
     rows = report["checkpoints"]
-    in_view = report.get("baseline_in_view") is not None and all(r.get("errors_in_view") for r in rows.values())
+    in_view, base, scored = scored_errors(report)
     lines = [f"Background `{report['background']}`, episodes of `{report['policy']}`; "
              f"{report['test_frames_in_view']:.0%} of the scored frames show the agent. Probes fitted on {fitted}; "
              "errors are pixel MSE in the model's input scale over the agent's (fg) and the background's (bg) "
@@ -133,7 +134,7 @@ def markdown(report: dict[str, Any]) -> str:
              "probe / Dreamer's own decoder (target <= 1.5) | state R^2 (MLP, first dim / mean) | epochs (stop) | "
              "fit time |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, row in rows.items():
-        err, base = (row["errors_in_view"], report["baseline_in_view"]) if in_view else (row["errors"], row["baseline"])
+        err = scored[name]
         ratio = err["foreground"] / base["foreground"]
         own = row.get("probe_vs_own_decoder")
         own_text = "-" if own is None else (f"{own:.2f} (own decoder {row['own_decoder']['mse']:.4f}, probe "
@@ -144,6 +145,17 @@ def markdown(report: dict[str, Any]) -> str:
                      f"{row['fit']['epochs']} ({row['fit']['stopped']}, best {row['fit']['best_epoch']}) | "
                      f"{row['fit']['seconds'] / 60:.0f} min |")
     return "\n".join(lines)
+
+
+def scored_errors(report: dict[str, Any]) -> tuple[bool, dict[str, Any] | None, dict[str, dict[str, Any]]]:
+    """The region errors a report's verdicts read, ``(in_view, baseline, {checkpoint: errors})``: over the scored
+    frames that show the agent where the report kept them for the baseline and every checkpoint, else over all
+    scored frames (reports from before; every row shares the one baseline of the same frames)."""
+    rows = report["checkpoints"]
+    if report.get("baseline_in_view") is not None and all(r.get("errors_in_view") for r in rows.values()):
+        return True, report["baseline_in_view"], {name: r["errors_in_view"] for name, r in rows.items()}
+    first = next(iter(rows.values()), None)
+    return False, first["baseline"] if first else None, {name: r["errors"] for name, r in rows.items()}
 
 
 def _r2_text(row: dict[str, Any]) -> str:

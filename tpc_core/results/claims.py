@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.probe_quality import scored_errors
 from ..checkpoint import CheckpointError, read_card
 from ..config import CLIP_BACKGROUNDS
 from .blocks import rewrite_block
@@ -164,14 +165,12 @@ def online_probe_claim(quality: Path) -> tuple[str, str]:
     if not quality.exists():
         return "not measured yet (needs the online random-background runs)", "n/a"
     doc = json.loads(quality.read_text())
-    rows = list(doc["checkpoints"].values())
-    in_view = doc.get("baseline_in_view") is not None and all(r.get("errors_in_view") for r in rows)
+    in_view, base, scored = scored_errors(doc)
     errs: dict[str, list[dict]] = {}
-    for row in rows:
-        errs.setdefault(row["method"], []).append(row["errors_in_view"] if in_view else row["errors"])
+    for name, row in doc["checkpoints"].items():
+        errs.setdefault(row["method"], []).append(scored[name])
     text = "; ".join(f"{m} fg {np.mean([e['foreground'] for e in es]):.4f} / bg "
                      f"{np.mean([e['background'] for e in es]):.4f} (n={len(es)})" for m, es in errs.items())
-    base = doc["baseline_in_view"] if in_view else rows[0]["baseline"] if rows else None
     if base:
         shown = (f"over the {doc['test_frames_in_view']:.0%} of the test frames that show the cart" if in_view
                  else f"{doc['test_frames_in_view']:.0%} of the test frames show the cart")

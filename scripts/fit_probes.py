@@ -15,8 +15,8 @@ Under a background that fills the frame with a new natural image every step, ``-
 agent's pixels (~1% of a cartpole frame) as the background's; whole-frame MSE is then set by the background
 alone and no probe draws the cart:
 
-    python scripts/fit_probes.py checkpoints/random_online/{tpc,spc,dreamer}_cartpole_random_s0.safetensors \
-        --background random --policy checkpoints/tpc_cartpole_none_s0.safetensors --loss balanced \
+    python scripts/fit_probes.py checkpoints/random_online/{tpc,spc,dreamer}_cartpole_random_s0.safetensors \\
+        --background random --policy checkpoints/tpc_cartpole_none_s0.safetensors --loss balanced \\
         --out assets/probes/quality_cartpole_random.json
 
     python scripts/fit_probes.py --report assets/probes/quality_cartpole_none.json --readme docs/RESULTS.md

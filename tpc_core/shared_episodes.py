@@ -1,6 +1,6 @@
 """Collect one shared set of episodes for world-model-only training, seen under another background.
 
-    python -m tpc_core.shared_episodes checkpoints/tpc_cartpole_none_s0.safetensors --background random \
+    python -m tpc_core.shared_episodes checkpoints/tpc_cartpole_none_s0.safetensors --background random \\
         --episodes 30 --random-episodes 5 --out runs/shipped/shared/cartpole_random
 
 The checkpoint's policy acts (with its exploration noise) on its own background, so the episodes cover the

@@ -1,8 +1,8 @@
 """Evaluation curves of several runs (seeds) from their training cards: a table, a target check and a figure.
 
-    python scripts/learning_curves.py runs/shipped/tpc_cartpole_none_s0 runs/seeds/tpc_cartpole_none_s1 \
+    python scripts/learning_curves.py runs/shipped/tpc_cartpole_none_s0 runs/seeds/tpc_cartpole_none_s1 \\
         --target 250 --out assets/curves/tpc_cartpole_none.png
-    python scripts/learning_curves.py checkpoints/tpc_cartpole_none_s0.safetensors checkpoints/seeds/*.safetensors \
+    python scripts/learning_curves.py checkpoints/tpc_cartpole_none_s0.safetensors checkpoints/seeds/*.safetensors \\
         --target 250 --out assets/curves/tpc_cartpole_none_cpu.png --readme docs/RESULTS.md --name tpc_cartpole_none
 
 Each argument is a run folder (its ``checkpoint.safetensors``) or a checkpoint file. Every number printed

@@ -19,6 +19,9 @@ alone and no probe draws the cart:
         --background random --policy checkpoints/tpc_cartpole_none_s0.safetensors --loss balanced \\
         --out assets/probes/quality_cartpole_random.json
 
+``--add`` fits only the checkpoints missing from the ``--out`` report (a further seed) and adds their rows, after
+checking that the frames and settings are the stored report's.
+
     python scripts/fit_probes.py --report assets/probes/quality_cartpole_none.json --readme docs/RESULTS.md
 
 rewrites the ``probes`` block (``--block NAME``: another) of a page from a stored report, without fitting.
@@ -32,7 +35,7 @@ from pathlib import Path
 
 import torch
 
-from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown
+from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown, merge_reports
 from tpc_core.analysis.probes import PROBE_LOSSES, ProbeSettings
 from tpc_core.files import write_text
 from tpc_core.results.blocks import rewrite_block
@@ -53,6 +56,8 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-save", action="store_true", help="Report only; do not write probe files.")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--add", action="store_true",
+                   help="Fit only the checkpoints missing from the --out report and add them to it.")
     p.add_argument("--report", type=Path, default=None, help="Use this stored report instead of fitting.")
     p.add_argument("--readme", type=Path, default=None, help="Rewrite the <!-- BLOCK --> block of this page.")
     p.add_argument("--block", default="probes", help="Name of the block --readme rewrites.")
@@ -66,9 +71,23 @@ def main() -> None:
         return
     if not args.checkpoints or args.policy is None:
         p.error("give the checkpoints and --policy (or --report)")
+    stored = None
+    if args.add:
+        if args.out is None or not args.out.exists():
+            p.error("--add needs --out naming an existing report")
+        stored = json.loads(args.out.read_text())
+        kept = [c for c in args.checkpoints if c.name in stored["checkpoints"]]
+        if kept:
+            print("kept from " + str(args.out) + ": " + ", ".join(c.name for c in kept))
+        args.checkpoints = [c for c in args.checkpoints if c.name not in stored["checkpoints"]]
+        if not args.checkpoints:
+            print("nothing to fit: every checkpoint is in the report")
+            return
     torch.set_num_threads(args.threads)
     report = fit_shipped_probes(args.checkpoints, args.background, args.policy, args.episodes, args.test_episodes,
                                 args.seed, ProbeSettings(epochs=args.max_epochs, loss=args.loss), save=not args.no_save)
+    if stored is not None:
+        report = merge_reports(stored, report)
     print(f"\nbackground {args.background}, episodes of {report['policy']}; "
           f"{report['test_frames_in_view']:.0%} of the test frames show the agent")
     print(f"{'checkpoint':40s} {'fg MSE':>8s} {'mean frame':>10s} {'ratio':>6s} {'<= 0.5':>6s} "

@@ -455,7 +455,7 @@ def test_clip_study_rows_per_clip(checkpoints) -> None:
 def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoints, tmp_path) -> None:
     """Every checkpoint's probe is fitted on the same frames (one policy's episodes), saved where the app looks,
     and scored against the mean frame; Dreamer's also against its own decoder on the same frames."""
-    from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown
+    from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown, merge_reports
 
     copies = []
     for method in ("tpc", "dreamer"):
@@ -487,6 +487,16 @@ def test_shipped_probes_share_frames_and_compare_with_dreamer_s_decoder(checkpoi
     assert all(torch.equal(before[k], v) for k, v in after.items())
     with pytest.raises(ValueError, match="more episodes"):
         fit_shipped_probes(copies, "none", copies[0], episodes=2, test_episodes=2)
+    # a further checkpoint's rows join a stored report only when fitted on the same frames with the same settings
+    first, second = ({**report, "checkpoints": {k: v}} for k, v in report["checkpoints"].items())
+    assert merge_reports(first, second) == report
+    with pytest.raises(ValueError, match="other seed"):
+        merge_reports(first, {**second, "seed": 4})
+    with pytest.raises(ValueError, match="other settings"):
+        merge_reports(first, {**second, "settings": {**second["settings"], "loss": "mse"}})
+    moved = {**dreamer, "baseline": {**dreamer["baseline"], "foreground": dreamer["baseline"]["foreground"] * 1.1}}
+    with pytest.raises(ValueError, match="frames differ"):
+        merge_reports(first, {**second, "checkpoints": {"dreamer.safetensors": moved}})
 
 
 def test_probe_training_data_pairs_each_frame_with_posterior_and_prior_features() -> None:

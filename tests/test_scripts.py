@@ -375,3 +375,21 @@ def test_bench_agent_accepts_auto_and_prints_the_machine(scripts, capsys, monkey
     assert "native bf16:" in out and "matmul 1024x1024: fp32" in out and "auto resolves to" in out
     rows = [line.split() for line in out.splitlines() if line.startswith("tpc ")]
     assert rows[0][1].startswith("auto=") and rows[1][1] == "fp32"
+
+
+def test_fit_probes_add_keeps_the_stored_rows(scripts, tmp_path, monkeypatch, capsys):
+    """``--add`` fits only the checkpoints missing from the ``--out`` report; it needs that report."""
+    fp = scripts("fit_probes")
+    report = tmp_path / "quality.json"
+    report.write_text(json.dumps({"checkpoints": {"a.safetensors": {}}}))
+    monkeypatch.setattr(fp, "fit_shipped_probes", lambda *a, **k: pytest.fail("nothing should be fitted"))
+    monkeypatch.setattr("sys.argv", ["fit_probes.py", str(tmp_path / "a.safetensors"), "--policy", "p.safetensors",
+                                     "--add", "--out", str(report)])
+    fp.main()
+    out = capsys.readouterr().out
+    assert "kept from" in out and "a.safetensors" in out and "nothing to fit" in out
+    monkeypatch.setattr("sys.argv", ["fit_probes.py", str(tmp_path / "a.safetensors"), "--policy", "p.safetensors",
+                                     "--add", "--out", str(tmp_path / "missing.json")])
+    with pytest.raises(SystemExit):
+        fp.main()
+    assert "--add needs --out naming an existing report" in capsys.readouterr().err

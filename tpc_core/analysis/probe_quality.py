@@ -117,6 +117,33 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
 
 
 
+#: What two reports must share for their rows to stand in one table: the frames (policy, episodes, seed,
+#: background) and the probe settings.
+SHARED_KEYS = ("background", "policy", "episodes", "test_episodes", "seed", "settings")
+
+
+def _close(a: dict | None, b: dict | None) -> bool:
+    return (a is None) == (b is None) and (a is None or all(np.isclose(a[k], b[k], rtol=1e-5) for k in a))
+
+
+def merge_reports(stored: dict[str, Any], added: dict[str, Any]) -> dict[str, Any]:
+    """``stored`` with the checkpoints of ``added`` (fitted later, e.g. on a further seed) added to it.
+
+    Both must come from the same frames and settings: the keys of :data:`SHARED_KEYS` must be equal and the
+    mean-frame baselines (computed from the frames themselves) must agree, else ValueError. A checkpoint in both
+    takes the row of ``added``."""
+    differ = [k for k in SHARED_KEYS if stored.get(k) != added.get(k)]
+    if differ:
+        raise ValueError("the stored report was fitted with other " + ", ".join(
+            f"{k} ({stored.get(k)!r}, now {added.get(k)!r})" for k in differ) + "; fit all checkpoints again")
+    rows = [*stored["checkpoints"].values(), *added["checkpoints"].values()]
+    if not _close(stored.get("baseline_in_view"), added.get("baseline_in_view")) or \
+            not all(_close(row["baseline"], rows[0]["baseline"]) for row in rows):
+        raise ValueError("the frames differ from the stored report's (their mean-frame errors differ); fit all "
+                         "checkpoints again")
+    return {**stored, "checkpoints": {**stored["checkpoints"], **added["checkpoints"]}}
+
+
 def markdown(report: dict[str, Any]) -> str:
     """A report of :func:`fit_shipped_probes` as a table with the two targets' verdicts: region errors over the
     scored frames that show the agent (over all of them in reports from before that was measured)."""

@@ -116,7 +116,6 @@ def fit_shipped_probes(checkpoints: list[str | os.PathLike], background: str, po
     return report
 
 
-
 #: What two reports must share for their rows to stand in one table: the frames (policy, episodes, seed,
 #: background) and the probe settings.
 SHARED_KEYS = ("background", "policy", "episodes", "test_episodes", "seed", "settings")

@@ -1,4 +1,5 @@
-# Two commands for a fresh machine:  `make serve`  (the main job)  and  `make test`  (the test suite).
+# Two commands for a fresh machine:  `make serve`  (the main job)  and  `make test`  (the fast test suite);
+# `make test-all` runs every test, the slow end-to-end ones too (what CI runs).
 # Both create ./.venv and install everything into it; re-running is a no-op when nothing changed.
 PYTHON ?= python3.11
 VENV   := .venv
@@ -6,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install browser serve test lint bench demo clean
+.PHONY: install browser serve test test-all lint bench demo clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,7 +31,13 @@ serve: install
 demo: install
 	$(PY) -m tpc_core.envs.demo
 
-test: install browser
+# the fast suite: every test not marked slow (minutes on 2 cores)
+test: install
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q -m "not slow"
+
+# everything: the slow end-to-end tests too (the CLI, sweeps through Ray, the app in Chromium)
+test-all: install browser
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 

@@ -133,8 +133,9 @@ class Catalog:
         return found
 
     def scan(self) -> tuple[list[CheckpointInfo], list[str]]:
-        """Readable checkpoints and one message per unreadable file (cards cached by mtime and size)."""
-        from tpc_core.checkpoint import CheckpointError, read_card
+        """Readable checkpoints and one message per file skipped, with the reason (each file checked whole,
+        metadata and every tensor, once per mtime and size: :func:`tpc_core.checkpoint.verify`)."""
+        from tpc_core.checkpoint import CheckpointError, verify
 
         infos: list[CheckpointInfo] = []
         problems: list[str] = []
@@ -147,7 +148,7 @@ class Catalog:
             entry = self._cards.get(key)
             if entry is None:
                 try:
-                    entry = info_from_card(path, read_card(path), name)
+                    entry = info_from_card(path, verify(path), name)
                 except CheckpointError as e:
                     entry = f"{name}: {e}".replace(str(path) + ": ", "")
                 except (KeyError, ValueError, TypeError) as e:

@@ -2,6 +2,8 @@
 
     python scripts/bench_agent.py                       # cpu preset: auto vs fp32 vs bf16-conv, tpc and dreamer
     python scripts/bench_agent.py --methods tpc --precisions fp32 fp32-cl bf16-conv auto --repeats 5
+    python scripts/bench_agent.py --methods tpc dreamer --precisions auto fp32 fp32-cl bf16-conv auto fp32 \\
+        fp32-cl bf16-conv --repeats 3          # auto against the fastest, interleaved (target: within 5%)
     python scripts/bench_agent.py --methods tpc --precisions auto --profile 15      # top ops of one update
     python scripts/bench_agent.py --methods tpc --precisions auto --compile none observe imagine   # torch.compile
     python scripts/bench_agent.py --methods tpc --precisions auto --shapes 32x32 64x16   # batch shapes
@@ -24,7 +26,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from tpc_core.agent import Agent, frozen
 from tpc_core.config import NEGATIVES, make_config
-from tpc_core.precision import PRECISIONS, cpu_info, matmul_gflops, resolve
+from tpc_core.precision import PRECISIONS, cpu_info, matmul_gflops, resolve, workload
 
 COMPILE = ("none", "observe", "imagine", "both")
 
@@ -103,6 +105,17 @@ def top_ops(agent: Agent, batch: dict[str, torch.Tensor], rows: int) -> str:
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
+def auto_verdict(by_precision: dict[str, list[float]], chosen: str) -> str:
+    """How ``auto``'s update compares with the fastest precision measured in the same run (the issue's target:
+    within 5%), each precision's rows averaged (a precision named twice gives interleaved rows)."""
+    mean = {k: sum(v) / len(v) for k, v in by_precision.items()}
+    fastest = min((k for k in mean if k != "auto"), key=mean.get)
+    ratio = mean["auto"] / mean[fastest]
+    verdict = "within 5%: met" if ratio <= 1.05 else "more than 5% slower: NOT met"
+    return (f"{'':10s} -> auto (= {chosen}) {mean['auto']:.3f} s against the fastest, {fastest}, "
+            f"{mean[fastest]:.3f} s: {ratio:.3f}x ({verdict})")
+
+
 def time_acting(preset: str, method: str, steps: int) -> float:
     """Agent steps/s of the mode policy alone (encoder + RSSM step + actor), batch 1."""
     agent = Agent(make_config(preset, method, train={"device": "cpu"}), 1)
@@ -146,6 +159,7 @@ def main() -> None:
           f"{'wm s':>7s} {'full s':>7s} {'upd/s':>6s} {'GFLOP':>6s} {'GFLOP/s':>7s} {'%peak':>5s} {'speed-up':>8s}")
     for method in args.methods:
         base, best = None, float("inf")
+        by_precision: dict[str, list[float]] = {}
         cfg = make_config(args.preset, method)
         # the preset's set where none is named; Dreamer and CVRL have no InfoNCE set
         sets = [n or cfg.objective.negatives for n in args.negatives] if cfg.objective.name == "tpc" else [None]
@@ -156,6 +170,7 @@ def main() -> None:
             flops = update_flops(agent, batch)
             base = base or full
             best = min(best, full)
+            by_precision.setdefault(precision, []).append(full)
             b, t = shape or (cfg.train.batch, cfg.train.seq_len)
             name = precision if precision != "auto" else f"auto={agent.precision.name}"
             peak = peaks["fp32"] if not agent.precision.bf16 else max(peaks.values())
@@ -165,11 +180,14 @@ def main() -> None:
                   f"{100 * rate / peak:4.0f}% {base / full:7.2f}x", flush=True)
             if args.profile:
                 print(top_ops(agent, batch, args.profile), flush=True)
+        if "auto" in by_precision and len(by_precision) > 1:
+            print(auto_verdict(by_precision, resolve("auto", "cpu", workload(cfg))))
         per_episode = cfg.train.updates_per_episode
         hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
               f"~{hours:.2f} h of updates at the fastest row's speed")
-    print(f"auto resolves to {resolve('auto', 'cpu')} on this CPU")
+    print(f"auto resolves to {resolve('auto', 'cpu', workload(make_config(args.preset, 'tpc')))} on this CPU "
+          "(a tpc update's workload)")
     for method in args.methods:
         print(f"acting ({method}): {time_acting(args.preset, method, 200):.0f} agent steps/s (policy only)")
 

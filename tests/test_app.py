@@ -5,6 +5,7 @@ against a live server, and the CLI as a subprocess. Debug checkpoints are traine
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -126,12 +127,15 @@ def test_corrupt_and_incompatible_checkpoints_give_clear_messages(ckpt_dir, tmp_
     cfg = json.loads(meta["config"])
     cfg["model"]["depth"] = 8
     save_file(tensors, str(folder / "mismatch.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    (folder / "good.safetensors").write_bytes(src.read_bytes())
     bad = make_ctx(folder, tmp_path / "runs")
     text, _ = h.banner(bad)
     assert "broken: not a readable checkpoint" in text and "Traceback" not in text
+    # weights that do not fit the stored config are found while listing: skipped, with the tensor named
+    assert re.search(r"mismatch: tensor agent/\S+ has shape \(4,\); the stored architecture gives \(8,\)", text), text
     mismatch = str(folder / "mismatch.safetensors")
     frames = list(quiet(lambda: list(h.rollout(bad, mismatch, "none", "train", 0, 0, 30))))
-    assert len(frames) == 1 and frames[0][1].startswith("⚠️ mismatch: weights do not match the stored config")
+    assert len(frames) == 1 and frames[0][1].startswith("⚠️ unknown checkpoint")
     status = quiet(h.imagine, bad, str(folder / "broken.safetensors"), "none", "train", 0, 0, 0, 3)[-1]
     assert "unknown checkpoint" in status
     save_file(tensors, str(folder / "counters.safetensors"), metadata={**meta, "counters": "[]"})
@@ -173,6 +177,7 @@ def test_rollout_rejects_bad_input(ctx, args, message):
     assert len(outs) == 1 and outs[0][1].startswith("⚠️") and message in outs[0][1], outs[0][1]
 
 
+@pytest.mark.slow
 def test_visitors_do_not_disturb_each_other(ctx):
     """Two rollouts at once (different backgrounds) equal the same rollouts run alone."""
     path = path_of(ctx, "tpc")
@@ -321,6 +326,7 @@ def test_probe_fitted_in_the_page_weighs_the_agent_under_the_random_background(c
     assert all(m == o for _, masks, obs in calls for m, o in zip(masks, obs, strict=True))
 
 
+@pytest.mark.slow
 def test_probes_show_the_episodes_a_shipped_probe_was_fitted_on(debug_checkpoints, tmp_path):
     """Shipped probes (scripts/fit_probes.py) name the policy whose episodes they were fitted on: the Probes tab
     runs that policy on the standard background and renders its states again under the background studied,
@@ -376,6 +382,7 @@ def test_reward_figure_compares_weights_on_one_background_only():
     assert wm.last_return is None and not reward_figure([wm]).data  # an untrained actor's return is not shown
 
 
+@pytest.mark.slow
 def test_training_control_runs_and_adds_the_checkpoint(ctx):
     for args, message in ((("huge", "tpc", "none", 1.0, 40, 0), "preset must be one of"),
                           (("debug", "tpc", "none", -1.0, 40, 0), "reward weight λ4 must be a number"),
@@ -490,6 +497,7 @@ def test_api_through_gradio_client(server, ckpt_dir):
     assert big.status_code == 413, big.text
 
 
+@pytest.mark.slow
 def test_cli_serves_quickly_and_refuses_a_busy_port(tmp_path, free_port):
     port = free_port()
     cmd = [sys.executable, "-m", "app", "serve", "--checkpoints", str(tmp_path / "none"), "--runs",
@@ -529,12 +537,18 @@ def test_a_crafted_checkpoint_is_named_in_the_listing_and_the_others_still_serve
     cfg = json.loads(meta["config"])
     cfg["objective"]["name"] = "no_such_objective"
     save_file(tensors, str(folder / "noobj.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
+    name = next(k for k, v in tensors.items() if k.startswith("agent/") and v.is_floating_point())
+    save_file({**tensors, name: tensors[name] * float("nan")}, str(folder / "nan.safetensors"), metadata=meta)
+    save_file(tensors, str(folder / "deep.safetensors"), metadata={**meta, "card": "{" * 5000})
     infos, problems = Catalog(folder, tmp_path / "runs").scan()
     assert [i.name for i in infos] == ["good"]
+    assert any(p.startswith("nan:") and f"tensor {name} has non-finite" in p for p in problems), problems
+    assert any(p.startswith("deep:") and "'card' nests 5000 deep" in p for p in problems), problems
     assert any("huge" in p and "model.deter_dim" in p for p in problems), problems
     assert any("noobj" in p and "objective.name" in p for p in problems), problems
 
 
+@pytest.mark.slow
 def test_every_view_works_on_cheetah_run(tmp_path):
     """cheetah_run (6 actions, a body that covers far more pixels than the cart): debug TPC and Dreamer runs of
     that task through every view of the app."""

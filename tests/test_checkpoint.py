@@ -107,7 +107,7 @@ def test_foreign_and_mismatched_files(tmp_path):
     cfg = json.loads(meta["config"])
     cfg["model"]["units"] = 32  # weights no longer fit the stored config
     save_file(tensors, str(tmp_path / "mismatch.safetensors"), metadata={**meta, "config": json.dumps(cfg)})
-    with pytest.raises(CheckpointError, match="do not match"):
+    with pytest.raises(CheckpointError, match=r"tensor agent/\S+ has shape .*the stored architecture gives"):
         checkpoint.load_agent(tmp_path / "mismatch.safetensors")
     save_file(tensors, str(tmp_path / "v99.safetensors"), metadata={**meta, "version": "99"})
     with pytest.raises(CheckpointError, match="version 99"):
@@ -156,6 +156,113 @@ def test_a_crafted_action_dim_is_a_checkpoint_error(tmp_path):
             checkpoint.load_agent(tmp_path / "ad.safetensors")
 
 
+def _export(tmp_path, optimizer=False):
+    agent = _agent()
+    _step(agent)
+    path = checkpoint.save(tmp_path / "a.safetensors", agent, {}, optimizer=optimizer, half=not optimizer)
+    return checkpoint.read(path)
+
+
+def _crafted(tmp_path, meta, tensors):
+    path = tmp_path / "crafted.safetensors"
+    save_file(tensors, str(path), metadata=meta)
+    return path
+
+
+@pytest.fixture
+def no_agent_built(monkeypatch):
+    """Fails a test in which :func:`checkpoint.load` builds an agent (other than the shapes-only skeleton on the
+    meta device) before refusing the file."""
+    real = checkpoint.Agent
+
+    def guarded(cfg, action_dim, device=None, **kw):
+        if torch.device(device or "cpu").type != "meta":
+            raise AssertionError("an agent was built before the file was refused")
+        return real(cfg, action_dim, device=device, **kw)
+
+    monkeypatch.setattr(checkpoint, "Agent", guarded)
+
+
+def _first(tensors, prefix="agent/"):
+    return next(k for k, v in tensors.items() if k.startswith(prefix) and v.dim() == 2)
+
+
+def test_a_non_finite_weight_is_refused_naming_the_tensor(tmp_path, no_agent_built):
+    meta, tensors = _export(tmp_path)
+    name = _first(tensors)
+    for bad in (float("nan"), float("inf")):
+        tensors[name] = tensors[name].clone()
+        tensors[name][0, 0] = bad
+        with pytest.raises(CheckpointError, match=f"tensor {name} has non-finite values"):
+            checkpoint.load_agent(_crafted(tmp_path, meta, tensors))
+        with pytest.raises(CheckpointError, match=f"tensor {name} has non-finite"):
+            checkpoint.verify(tmp_path / "crafted.safetensors")
+
+
+def test_a_weight_of_another_dtype_than_the_file_says_is_refused(tmp_path, no_agent_built):
+    meta, tensors = _export(tmp_path)  # an act-only export: float16 weights
+    name = _first(tensors)
+    with pytest.raises(CheckpointError, match=f"tensor {name} is torch.float32; this project writes torch.float16"):
+        checkpoint.load_agent(_crafted(tmp_path, meta, {**tensors, name: tensors[name].float()}))
+    with pytest.raises(CheckpointError, match="is torch.float16; this project writes torch.float32"):
+        checkpoint.load_agent(_crafted(tmp_path, {**meta, "weights_dtype": "float32"}, tensors))
+    with pytest.raises(CheckpointError, match="weights_dtype must be one of"):
+        checkpoint.load_agent(_crafted(tmp_path, {**meta, "weights_dtype": "int8"}, tensors))
+    rng = tensors["rng/torch"]
+    with pytest.raises(CheckpointError, match="tensor rng/torch is torch.int32"):
+        checkpoint.load_agent(_crafted(tmp_path, meta, {**tensors, "rng/torch": rng.int()}))
+
+
+def test_missing_extra_and_misshapen_tensors_are_refused_by_name(tmp_path, no_agent_built):
+    meta, tensors = _export(tmp_path)
+    name = _first(tensors)
+    rest = {k: v for k, v in tensors.items() if k != name}
+    with pytest.raises(CheckpointError, match=f"tensor {name} of the stored architecture is missing"):
+        checkpoint.load_agent(_crafted(tmp_path, meta, rest))
+    with pytest.raises(CheckpointError, match="unexpected tensor 'agent/backdoor.weight'"):
+        checkpoint.load_agent(_crafted(tmp_path, meta, {**tensors, "agent/backdoor.weight": torch.zeros(2).half()}))
+    with pytest.raises(CheckpointError, match=f"tensor {name} has shape"):
+        checkpoint.load_agent(_crafted(tmp_path, meta, {**tensors, name: tensors[name][:1].clone()}))
+
+
+def test_optimiser_state_is_checked_against_the_parameters(tmp_path, no_agent_built):
+    meta, tensors = _export(tmp_path, optimizer=True)
+    assert checkpoint.verify(_crafted(tmp_path, meta, tensors)).method == "tpc"
+    moment = next(k for k in tensors if k.startswith("optim/model/") and k.endswith("/exp_avg"))
+    with pytest.raises(CheckpointError, match=f"tensor {moment} has shape"):
+        checkpoint.load(_crafted(tmp_path, meta, {**tensors, moment: torch.zeros(3)}), resume=True)
+    with pytest.raises(CheckpointError, match=f"tensor {moment} has non-finite"):
+        checkpoint.load(_crafted(tmp_path, meta, {**tensors, moment: tensors[moment] * float("inf")}), resume=True)
+    for bad in ("optim/model/9999/exp_avg", "optim/nothing/0/exp_avg", "optim/model/0/evil"):
+        with pytest.raises(CheckpointError, match=f"unexpected tensor '{bad}'"):
+            checkpoint.load(_crafted(tmp_path, meta, {**tensors, bad: torch.zeros(())}), resume=True)
+
+
+@pytest.mark.parametrize("field", ["card", "config", "counters"])
+def test_metadata_nested_too_deep_is_refused_before_it_is_parsed(tmp_path, field, no_agent_built):
+    meta, tensors = _export(tmp_path)
+    deep = "[" * 100_000 + "]" * 100_000  # json.loads would raise RecursionError
+    path = _crafted(tmp_path, {**meta, field: deep}, tensors)
+    with pytest.raises(CheckpointError, match=f"metadata field '{field}' nests 100000 deep"):
+        checkpoint.load_agent(path)
+    with pytest.raises(CheckpointError, match="nests"):
+        checkpoint.read_card(path)
+
+
+def test_oversized_metadata_and_header_are_refused(tmp_path):
+    from tpc_core import files
+
+    meta, tensors = _export(tmp_path)
+    path = _crafted(tmp_path, {**meta, "card": "x" * (files.MAX_METADATA_BYTES + 1)}, tensors)
+    with pytest.raises(CheckpointError, match="exceeds the .*-byte bound .*'card'"):
+        checkpoint.read_card(path)
+    data = bytearray(path.read_bytes())
+    data[:8] = (files.MAX_HEADER_BYTES + 1).to_bytes(8, "little")
+    (tmp_path / "header.safetensors").write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="a header of .* bytes exceeds"):
+        checkpoint.load_agent(tmp_path / "header.safetensors")
+
+
 def test_the_config_lists_agree_with_the_envs_and_objectives():
     from tpc_core.config import BACKGROUND_NAMES, OBJECTIVE_NAMES, OBJECTIVE_TERMS, make_config
     from tpc_core.envs import BACKGROUNDS
@@ -185,12 +292,12 @@ def test_training_card_round_trip_and_cards_of_version_1():
         TrainingCard.from_dict({**v1, "version": CARD_VERSION + 1})
 
 
-def test_every_shipped_card_reads_as_a_training_card():
+def test_every_shipped_checkpoint_passes_every_check_of_loading():
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent / "checkpoints"
     files = [p for p in root.rglob("*.safetensors") if ".probe-" not in p.name]
-    cards = {p.name: checkpoint.read_card(p) for p in files}
+    cards = {p.name: checkpoint.verify(p) for p in files}  # every tensor checked, as the app's listing does
     assert len(cards) >= 18 and all(c.env_steps > 0 and c.config for c in cards.values())
     assert sorted(n for n, c in cards.items() if c.world_model_only) == [
         f"{m}_cartpole_random_wm_s0.safetensors" for m in ("dreamer", "spc", "tpc")]

@@ -27,11 +27,14 @@ def machine(monkeypatch, tmp_path):
     def set_machine(info: CpuInfo, seconds: dict[str, float]) -> list[str]:
         monkeypatch.setattr(precision, "cpu_info", lambda: info)
 
-        def fake_probe(name: str, **_) -> float:
-            probes.append(name)
-            return seconds[name]
+        def fake_timer(name: str, work: precision.Workload | None = None):
+            def one_pass() -> float:
+                probes.append(name)
+                value = seconds[name]
+                return value(work) if callable(value) else value
+            return one_pass
 
-        monkeypatch.setattr(precision, "probe_seconds", fake_probe)
+        monkeypatch.setattr(precision, "probe_timer", fake_timer)
         return probes
 
     return set_machine
@@ -73,11 +76,65 @@ def test_auto_is_cached_per_machine(machine, tmp_path):
     assert precision.resolve("auto") == "bf16-conv" and len(probes) == n + 3 * precision.ROUNDS
 
 
+def test_the_probe_picks_the_faster_layout_of_noisy_update_like_timings(machine):
+    """Timings as the real update's on a 2-core AVX2 EPYC (fp32 1.39-1.49 s, fp32-cl 0.94-1.26 s, with bursts of
+    load from elsewhere): interleaved rounds and the best of each pick fp32-cl, whatever round a burst hits."""
+    import random
+
+    base = {"fp32": 1.39, "fp32-cl": 0.94}
+
+    def noisy(name, rng):
+        return lambda work: base[name] * rng.uniform(1.0, 1.08) * (1.6 if rng.random() < 0.3 else 1.0)
+
+    for seed in range(20):
+        rng = random.Random(seed)
+        probes = machine(AVX2, {n: noisy(n, rng) for n in base})
+        probes.clear()
+        assert precision.measure(AVX2)["choice"] == "fp32-cl", seed
+        assert probes[:4] == ["fp32", "fp32-cl", "fp32", "fp32-cl"]  # interleaved
+
+
+def test_the_probe_times_the_workload_of_the_update_it_is_chosen_for(machine):
+    """The first probe (an encoder on 128 frames) chose fp32 where the update (1,024 frames) ran faster in fp32-cl:
+    the agent now probes its own update's frames, and a Dreamer update adds its decoder."""
+    seen: list[precision.Workload] = []
+
+    def layout(name):  # channels_last pays off only at the update's batch
+        def seconds(work):
+            seen.append(work)
+            return (0.08 if name == "fp32" else 0.082) if work.frames <= 128 else (1.4 if name == "fp32" else 0.95)
+        return seconds
+
+    machine(AVX2, {"fp32": layout("fp32"), "fp32-cl": layout("fp32-cl")})
+    assert precision.resolve("auto", work=precision.Workload(frames=128)) == "fp32"
+    cfg = make_config("cpu", "tpc")
+    assert Agent(cfg, 1, device="cpu").precision.name == "fp32-cl"
+    assert seen[-1] == precision.Workload(16, 1024, 0, 64) == precision.workload(cfg)
+    dreamer = precision.workload(make_config("cpu", "dreamer"))
+    assert dreamer.decoder_feat == 230 and dreamer.frames == 16 * 32
+    assert precision.workload(make_config("paper", "tpc")).frames == precision.MAX_PROBE_FRAMES
+
+
+def test_a_cache_entry_of_the_previous_probe_is_measured_again(machine, tmp_path):
+    probes = machine(AVX2, {"fp32": 1.0, "fp32-cl": 0.6})
+    work = precision.Workload()
+    key = precision._machine_key(AVX2, work)
+    cache = tmp_path / "cache" / "precision.json"
+    cache.parent.mkdir(parents=True)
+    cache.write_text(json.dumps({key: {"choice": "fp32", "seconds": {"fp32": 0.075, "fp32-cl": 0.082}}}))
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2 * precision.ROUNDS  # re-measured
+    record = json.loads(cache.read_text())[key]
+    assert record["probe"] == precision.PROBE_VERSION and record["workload"] == work.describe()
+    assert precision.resolve("auto") == "fp32-cl" and len(probes) == 2 * precision.ROUNDS  # now a hit
+
+
 def test_the_real_probe_is_short_and_picks_a_candidate(tmp_path, monkeypatch):
     monkeypatch.setenv("TPC_CACHE_DIR", str(tmp_path))
-    record = precision.measure()
+    record = precision.measure(work=precision.Workload(depth=4, frames=64, decoder_feat=8))
     assert record["choice"] in precision.candidates(precision.cpu_info())
     assert sum(record["seconds"].values()) < 5
+    with pytest.raises(ValueError, match="positive sizes"):
+        precision.Workload(frames=0)
 
 
 def test_an_unknown_precision_is_a_clear_error_naming_the_valid_ones():

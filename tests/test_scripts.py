@@ -162,6 +162,7 @@ def test_claims_from_cards_and_analysis(scripts, tmp_path):
     assert cl.final_returns(ckpts, results)[("dreamer", "none")] == [(160.0, 1)]
 
 
+@pytest.mark.slow
 def test_evaluate_checkpoints_end_to_end(tmp_path):
     """Real episodes of a debug agent; the second run keeps the result of the unchanged file."""
     import subprocess
@@ -208,6 +209,7 @@ def test_evaluate_checkpoints_end_to_end(tmp_path):
     assert bad.returncode == 2 and "not found" in bad.stderr
 
 
+@pytest.mark.slow
 def test_mode_action_compares_both_modes_on_the_same_episodes(tmp_path):
     """A wide-std untrained actor: tanh(mean) stays near 0, the likeliest sample sits near +-1, so their
     returns on the same episodes differ (a real difference, not one column printed twice)."""
@@ -340,6 +342,7 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
     assert all(float(r[9]) > 0 and float(r[10]) > 0 and r[11].endswith("%") for r in rows)
 
 
+@pytest.mark.slow
 def test_bench_revisions_times_another_commit_beside_this_checkout_and_removes_its_worktree(scripts, capsys,
                                                                                               monkeypatch):
     """Both trees time their own code (each child imports its own package), and the worktree is gone after."""

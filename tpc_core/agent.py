@@ -17,7 +17,7 @@ from . import behavior
 from .config import Config, ObjectiveConfig, validate
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
-from .precision import Precision, resolve
+from .precision import Precision, resolve, workload
 from .rssm import RSSM, Latent
 
 
@@ -134,7 +134,8 @@ class Agent(nn.Module):
         m, t = cfg.model, cfg.train
         validate(cfg)
         device = resolve_device(t.device) if device is None else torch.device(device)
-        self.precision = Precision(resolve(cfg.train.precision if precision is None else precision, device))
+        self.precision = Precision(resolve(cfg.train.precision if precision is None else precision, device,
+                                           workload(cfg)))
         self.wm = WorldModel(cfg, action_dim, self.precision)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)

@@ -3,6 +3,11 @@
 Layout: tensors ``agent/<name>`` (weights), ``optim/<opt>/<param index>/<key>`` (Adam moments, for resume),
 ``rng/torch``; string metadata ``format``, ``version``, ``config``, ``card``, ``counters``, ``optim``,
 ``rng_numpy`` (JSON). A truncated, corrupt or mismatched file raises :class:`CheckpointError`.
+
+What :func:`load` and :func:`verify` accept is exactly what :func:`save` writes: the metadata within its bounds
+(:func:`tpc_core.files.check_metadata`), then every tensor checked against the architecture the stored config
+describes (:func:`check_tensors`: the names, shapes and dtypes, float16 weights where the file says so, finite
+values), before an agent is built.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from .agent import Agent
 from .card import TrainingCard, from_metrics
 from .config import Config, from_dict, to_dict, validate
 from .files import CheckpointError, atomic_path, read_safetensors
-from .precision import RESOLVED, resolve
+from .precision import RESOLVED, resolve, workload
 
 FORMAT = "tpc-checkpoint"
 VERSION = 1
@@ -82,6 +87,76 @@ def save(path: str | os.PathLike, agent: Agent, card: TrainingCard | dict[str, A
     return path
 
 
+#: Adam's per-parameter state as ``torch.optim.Adam`` writes it: the moments have the parameter's shape.
+ADAM_STATE = ("step", "exp_avg", "exp_avg_sq")
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+
+
+def _skeleton(cfg: Config, action_dim: int) -> Agent:
+    """The agent ``cfg`` describes, on the meta device: the names and shapes of its tensors, nothing allocated."""
+    with torch.device("meta"):
+        return Agent(cfg, action_dim, device="meta", precision="fp32")
+
+
+def expected_tensors(cfg: Config, action_dim: int, weights_dtype: torch.dtype = torch.float32
+                     ) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+    """Every tensor :func:`save` writes for this architecture (optimiser state aside; :func:`check_tensors`):
+    name -> (shape, dtype)."""
+    agent = _skeleton(cfg, action_dim)
+    out = {f"agent/{k}": (tuple(v.shape), weights_dtype if v.is_floating_point() else v.dtype)
+           for k, v in agent.state_dict().items()}
+    out["rng/torch"] = (tuple(torch.get_rng_state().shape), torch.uint8)
+    return out
+
+
+def _param_shapes(cfg: Config, action_dim: int) -> dict[str, list[tuple[int, ...]]]:
+    """The parameter shapes of each optimiser, in its order (the index of ``optim/<opt>/<index>/<key>``)."""
+    agent = _skeleton(cfg, action_dim)
+    return {name: [tuple(p.shape) for g in opt.param_groups for p in g["params"]]
+            for name, opt in agent.optims.items()}
+
+
+def check_tensors(path: str | os.PathLike, cfg: Config, action_dim: int, meta: dict[str, str],
+                  tensors: dict[str, torch.Tensor]) -> None:
+    """A :class:`CheckpointError` naming the tensor unless ``tensors`` are what :func:`save` writes for ``cfg``:
+    every weight of the architecture, of its shape, in the stored ``weights_dtype`` (float16 for an act-only
+    export), finite; Adam state only of existing parameters, of their shapes, float32, finite; the RNG state."""
+    dtype_name = meta.get("weights_dtype", "float32")
+    if dtype_name not in WEIGHT_DTYPES:
+        raise CheckpointError(f"{path}: weights_dtype must be one of {sorted(WEIGHT_DTYPES)}; got {dtype_name!r:.40}")
+    expected = expected_tensors(cfg, action_dim, WEIGHT_DTYPES[dtype_name])
+    missing = sorted(set(expected) - set(tensors))
+    if missing:
+        raise CheckpointError(f"{path}: tensor {missing[0]} of the stored architecture is missing"
+                              + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    shapes = _param_shapes(cfg, action_dim) if any(k.startswith("optim/") for k in tensors) else {}
+    for name, value in tensors.items():
+        if name in expected:
+            shape, dtype = expected[name]
+        elif name.startswith("optim/") and "optim" in meta:
+            shape, dtype = _optim_slot(path, name, shapes), torch.float32
+        else:
+            raise CheckpointError(f"{path}: unexpected tensor {name!r:.80} (not part of the stored architecture)")
+        if tuple(value.shape) != shape:
+            raise CheckpointError(f"{path}: tensor {name} has shape {tuple(value.shape)}; the stored architecture "
+                                  f"gives {shape}")
+        if value.dtype != dtype:
+            raise CheckpointError(f"{path}: tensor {name} is {value.dtype}; this project writes {dtype} there")
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise CheckpointError(f"{path}: tensor {name} has non-finite values (NaN or Inf)")
+
+
+def _optim_slot(path: str | os.PathLike, name: str, shapes: dict[str, list[tuple[int, ...]]]) -> tuple[int, ...]:
+    """The shape an ``optim/<opt>/<index>/<key>`` tensor must have, or a :class:`CheckpointError`."""
+    parts = name.split("/")
+    if len(parts) == 4 and parts[1] in shapes and parts[2].isdigit() and parts[3] in ADAM_STATE:
+        index = int(parts[2])
+        if index < len(shapes[parts[1]]):
+            return () if parts[3] == "step" else shapes[parts[1]][index]
+    raise CheckpointError(f"{path}: unexpected tensor {name!r:.80} (not an optimiser slot of the stored "
+                          "architecture)")
+
+
 def read(path: str | os.PathLike) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
     """Metadata and tensors of a checkpoint file, validated for format and version."""
     return read_safetensors(path, FORMAT, str(VERSION))
@@ -122,6 +197,16 @@ def read_card(path: str | os.PathLike) -> TrainingCard:
     return _checked_metadata(path)[1]
 
 
+def verify(path: str | os.PathLike) -> TrainingCard:
+    """The training card of a file that passes every check of :func:`load` (metadata and every tensor), without
+    building an agent; the app's listing calls it, so a crafted or broken file is listed as skipped with the
+    reason."""
+    meta, tensors = read(path)
+    cfg, card, _, action_dim = _checked(path, meta)
+    check_tensors(path, cfg, action_dim, meta, tensors)
+    return card
+
+
 def _checked_metadata(path: str | os.PathLike) -> tuple[Config, TrainingCard, dict[str, Any], int]:
     """:func:`_checked` of the file's metadata alone (no tensors are read)."""
     return _checked(path, read_safetensors(path, FORMAT, tensors=False)[0])
@@ -143,7 +228,7 @@ def planned_precision(path: str | os.PathLike, precision: str = RUN,
     """The resolved precision :func:`load` builds ``path``'s agent in for ``precision`` on ``device``, read from
     the file's metadata only (no weights)."""
     cfg, card = _checked_metadata(path)[:2]
-    return resolve(_asked_precision(precision, False, card, cfg), device)
+    return resolve(_asked_precision(precision, False, card, cfg), device, workload(cfg))
 
 
 def run_precision(card: TrainingCard, cfg: Config) -> str:
@@ -164,6 +249,7 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     """
     meta, tensors = read(path)
     cfg, card, counters, action_dim = _checked(path, meta)
+    check_tensors(path, cfg, action_dim, meta, tensors)
     agent = Agent(cfg, action_dim, device=device, precision=_asked_precision(precision, resume, card, cfg))
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}

@@ -6,7 +6,10 @@ A reader never executes code: safetensors holds tensors and string metadata only
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
+import re
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,6 +19,53 @@ from safetensors import SafetensorError, safe_open
 
 class CheckpointError(ValueError):
     """The file is not a loadable file of this project (missing, truncated, corrupt, foreign or mismatched)."""
+
+
+#: Bounds checked before any metadata is parsed: the safetensors header (tensor table and metadata), all metadata
+#: strings together, and the nesting of brackets in each (a deeply nested JSON value exhausts Python's parser).
+#: The project's largest metadata today is ~27 kB (a card with its training history) and nests 5 deep.
+MAX_HEADER_BYTES = 16 * 2**20
+MAX_METADATA_BYTES = 4 * 2**20
+MAX_JSON_DEPTH = 32
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_NOT_BRACKET = re.compile(r"[^\[\]{}]")
+
+
+def json_depth(text: str) -> int:
+    """How deep brackets nest in ``text`` (outside JSON strings), found without parsing it."""
+    brackets = _NOT_BRACKET.sub("", _JSON_STRING.sub("", text))
+    steps = (1 if c in "[{" else -1 for c in brackets)
+    return max(itertools.accumulate(steps, initial=0))
+
+
+def check_metadata(path: str | os.PathLike, meta: dict[str, str]) -> None:
+    """A :class:`CheckpointError` naming the field unless every metadata string is within the size and nesting
+    bounds (:data:`MAX_METADATA_BYTES`, :data:`MAX_JSON_DEPTH`)."""
+    total = sum(len(k) + len(v) for k, v in meta.items())
+    if total > MAX_METADATA_BYTES:
+        big = max(meta, key=lambda k: len(meta[k]))
+        raise CheckpointError(f"{path}: metadata of {total} bytes exceeds the {MAX_METADATA_BYTES}-byte bound "
+                              f"(the largest field: {big!r}, {len(meta[big])} bytes)")
+    for key, value in meta.items():
+        depth = json_depth(value)
+        if depth > MAX_JSON_DEPTH:
+            raise CheckpointError(f"{path}: metadata field {key!r} nests {depth} deep (at most {MAX_JSON_DEPTH})")
+
+
+def _check_header_size(path: Path, kind: str) -> None:
+    """A :class:`CheckpointError` unless the file's safetensors header is within :data:`MAX_HEADER_BYTES`."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(8)
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read the {kind}: {e}") from e
+    if len(head) < 8:
+        raise CheckpointError(f"{path}: not a readable {kind} (truncated or corrupt?): {len(head)} bytes")
+    (size,) = struct.unpack("<Q", head)
+    if size > MAX_HEADER_BYTES:
+        raise CheckpointError(f"{path}: not a readable {kind} (truncated or corrupt?): a header of {size} bytes "
+                              f"exceeds the {MAX_HEADER_BYTES}-byte bound")
 
 
 @contextlib.contextmanager
@@ -48,10 +98,12 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 def read_safetensors(path: str | os.PathLike, fmt: str, version: str | None = None, tensors: bool = True,
                      kind: str = "checkpoint") -> tuple[dict[str, str], dict[str, torch.Tensor]]:
     """String metadata and (unless ``tensors=False``) the tensors of a safetensors file whose ``format`` is
-    ``fmt`` (and ``version``, when given); anything else is a :class:`CheckpointError` naming the file."""
+    ``fmt`` (and ``version``, when given), the header and metadata within their bounds (:func:`check_metadata`);
+    anything else is a :class:`CheckpointError` naming the file."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such {kind} file")
+    _check_header_size(path, kind)
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
@@ -59,7 +111,8 @@ def read_safetensors(path: str | os.PathLike, fmt: str, version: str | None = No
     except (SafetensorError, OSError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"{path}: not a readable {kind} (truncated or corrupt?): {e}") from e
     if meta.get("format") != fmt:
-        raise CheckpointError(f"{path}: not a {fmt} file (format={meta.get('format')!r})")
+        raise CheckpointError(f"{path}: not a {fmt} file (format={meta.get('format')!r:.60})")
+    check_metadata(path, meta)
     if version is not None and meta.get("version") != version:
         raise CheckpointError(f"{path}: {fmt} version {meta.get('version')} is not supported (this code reads "
                               f"version {version})")

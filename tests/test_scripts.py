@@ -396,3 +396,35 @@ def test_fit_probes_add_keeps_the_stored_rows(scripts, tmp_path, monkeypatch, ca
     with pytest.raises(SystemExit):
         fp.main()
     assert "--add needs --out naming an existing report" in capsys.readouterr().err
+
+
+def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_baseline(scripts, tmp_path,
+                                                                                       monkeypatch):
+    """Runs of a screening sweep read from their cards: the score is the episode-weighted mean of the evaluations
+    from 40k env steps on; a candidate helps only where its lowest seed beats the baseline's highest."""
+    from tpc_core.card import Evaluation
+
+    screen = scripts("screen_table")
+    monkeypatch.setattr(screen, "ROOT", tmp_path)
+    body = "[sweep]\nruns_dir = \"runs/s\"\nexport_dir = \"runs/s/exports\"\n[defaults]\npreset = \"debug\"\n"
+    curves = {"base_tpc_s0": (100, 120), "base_tpc_s1": (150, 130), "trunc_tpc_s0": (300, 400),
+              "trunc_tpc_s1": (200, 250)}
+    for name in curves:
+        body += f"\n[[run]]\nname = \"{name}\"\nmethod = \"tpc\"\nseed = {name[-1]}\n"
+    (tmp_path / "s.toml").write_text(body)
+    agent = Agent(make_config("debug", "tpc"), 1)
+    for name, (at40, at50) in curves.items():
+        evals = [Evaluation(30_000, 999.0, 0.0, [999.0] * 5), Evaluation(40_000, at40, 0.0, [at40] * 5),
+                 Evaluation(50_000, at50, 0.0, [at50] * 5)]
+        where = tmp_path / "runs/s" / (f"exports/{name}.safetensors" if name != "trunc_tpc_s1" else
+                                       f"{name}/checkpoint.safetensors")
+        checkpoint.save(where, agent, {"method": "tpc", "eval": evals, "env_steps": 50_000}, optimizer=False)
+    records = screen.run_records(tmp_path / "s.toml", 40_000)
+    by = {r["run"]: r for r in records}
+    assert by["base_tpc_s0"]["score"] == 110.0 and by["trunc_tpc_s0"]["score"] == 350.0  # 30k left out
+    assert by["trunc_tpc_s1"]["state"] == "running" and by["base_tpc_s0"]["state"] == "exported"
+    text = screen.table(records)
+    assert "| tpc | trunc | s0: 350.0, s1: 225.0 (running) | 287.5 | 2.30x | helps (beyond the spread) |" in text
+    assert screen.verdict([100, 300], [150, 200]) == "within the seed spread"
+    assert screen.verdict([100, 120], [150, 200]) == "hurts (beyond the spread)"
+    assert screen.verdict([500], [150, 200]) == "n=1: no verdict"

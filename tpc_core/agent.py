@@ -138,8 +138,12 @@ class Agent(nn.Module):
                                            workload(cfg)))
         self.wm = WorldModel(cfg, action_dim, self.precision)
         feat = self.wm.rssm.feat_dim
-        self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale)
+        self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
+                           m.actor_dist)
         self.value = mlp(feat, m.units, m.value_layers, 1)
+        # only where asked: its buffers would be tensors that files written without the option do not have
+        self.return_scale = (behavior.PercentileScale(cfg.behavior.return_norm_decay)
+                             if cfg.behavior.return_norm == "percentile" else None)
         if m.init == "glorot":
             glorot_init(self)
         if self.precision.channels_last:
@@ -205,7 +209,9 @@ class Agent(nn.Module):
         states, actions = self.wm.rssm.imagine(start, policy, b.horizon)
         feat = states.feat()
         reward = self.wm.reward_mean(feat)
-        critic = self.target_value if b.target_every else self.value
+        # the hard-copied target critic supplies the bootstrap values; a slow EMA critic (DreamerV3) regularises
+        # the critic instead, and the returns bootstrap from the critic itself
+        critic = self.target_value if b.target_every and not b.critic_ema else self.value
         value = critic(feat).squeeze(-1)
         returns = behavior.lambda_return(reward[:-1], value[1:], value[-1], b.gamma, b.lam)  # (H-1, N)
         mean, std = (torch.stack(x) for x in zip(*params, strict=True))
@@ -233,20 +239,29 @@ class Agent(nn.Module):
                 weights = behavior.discount_weights(returns.shape[0], b.gamma, returns) if b.discount_weight else None
                 # actions 0..H-2 lead to the states whose returns are optimised
                 entropy = im.neg_log_prob[:-1] if im.neg_log_prob is not None else None
-                a_loss = behavior.actor_loss(returns, weights, entropy, b.actor_entropy)
+                scaled = returns
+                if self.return_scale is not None:  # DreamerV3: returns / max(1, P95 - P5), entropy unscaled
+                    scale = self.return_scale.update(returns)
+                    scaled = returns / scale
+                    metrics["imagine/return_scale"] = float(scale)
+                a_loss = behavior.actor_loss(scaled, weights, entropy, b.actor_entropy)
             metrics["grad_norm/actor"], ok = self._optimize("actor", a_loss, list(self.actor.parameters()))
             metrics.update(self.actor.summarize(im.mean[:-1], im.std[:-1]))
             if entropy is not None:
                 metrics["actor/entropy"] = float(entropy.detach().mean())
             skipped |= not ok
-            value = self.value(states.feat().detach()[:-1]).squeeze(-1)
-            v_loss = behavior.value_loss(value, returns, weights)
+            feat = states.feat().detach()[:-1]
+            value = self.value(feat).squeeze(-1)
+            slow = self.target_value(feat).squeeze(-1) if b.critic_reg else None
+            v_loss = behavior.value_loss(value, returns, weights, slow, b.critic_reg)
             metrics["grad_norm/value"], ok = self._optimize("value", v_loss, list(self.value.parameters()))
             skipped |= not ok
             metrics.update({"loss/actor": float(a_loss.detach()), "loss/value": float(v_loss.detach()),
                             "imagine/reward": float(reward.detach().mean()),
                             "imagine/return": float(returns.detach().mean())})
-            if b.target_every and (self.updates + 1) % b.target_every == 0:
+            if b.critic_ema:
+                behavior.ema_update(self.target_value, self.value, b.critic_ema)
+            elif b.target_every and (self.updates + 1) % b.target_every == 0:
                 self.target_value.load_state_dict(self.value.state_dict())
         s = out.states.map(torch.Tensor.detach)
         r, r_hat = out.reward.detach(), out.reward_mean.detach()

@@ -57,6 +57,9 @@ class ModelConfig:
     min_std: float = _f(0.0, "Added to softplus(std) of the prior (authors' TPC: 0; Dreamer: 0.1).")
     actor_init_std: float = _f(5.0, "Actor's initial pre-tanh std (Dreamer: 5).")
     actor_mean_scale: float = _f(5.0, "Actor mean = scale * tanh(x / scale) (Dreamer: 5).")
+    actor_dist: str = _f("tanh_normal", "Actor distribution: tanh_normal (Dreamer's tanh-squashed Normal, the "
+                                        "paper's) | trunc_normal (DreamerV2's: a Normal truncated to [-1, 1], "
+                                        "mean tanh(x), std 2 sigmoid(x / 2) + 0.1).")
     init: str = _f("glorot", "Weight init: glorot (Keras default, as the authors' TF code) | torch (PyTorch default).")
 
 
@@ -108,6 +111,14 @@ class BehaviorConfig:
                                     "during training only.")
     actor_entropy: float = _f(0.0, "Not in the paper (DreamerV2's actor entropy bonus): eta in "
                                    "-(V_lambda + eta * H[pi]), H estimated by -log pi(a) of the imagined action.")
+    return_norm: str = _f("none", "Not in the paper: none | percentile (DreamerV3: the actor's returns divided by "
+                                  "max(1, S), S an EMA of the 95th minus the 5th percentile of the lambda-returns).")
+    return_norm_decay: float = _f(0.99, "EMA decay of the percentile range of return_norm = percentile.")
+    critic_ema: float = _f(0.0, "Not in the paper: > 0 makes the target critic a slow EMA of the critic, moved by "
+                                "this fraction every update (DreamerV3: 0.02), instead of a copy every "
+                                "target_every updates; the lambda-returns bootstrap from it.")
+    critic_reg: float = _f(0.0, "Weight of DreamerV3's regulariser that pulls the critic toward the slow EMA "
+                                "critic's values (its weight 1; needs critic_ema > 0).")
 
 
 @dataclass(frozen=True)
@@ -264,6 +275,10 @@ BACKGROUND_NAMES = ("none", "video", "random", "motion")
 CLIP_SETS = ("natural", "legacy")
 CLIP_BACKGROUNDS = ("video", "random")
 MASK_MODES = ("segmentation", "color_key")
+#: ``model.actor_dist``: Dreamer's tanh-squashed Normal (the paper's), or DreamerV2's truncated Normal.
+ACTOR_DISTS = ("tanh_normal", "trunc_normal")
+#: ``behavior.return_norm``: the paper's plain returns, or DreamerV3's percentile-range normalisation.
+RETURN_NORMS = ("none", "percentile")
 OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl")
 #: The terms each objective family returns (``objective.scales`` must name exactly these).
 OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"recon", "kl", "reward"},
@@ -275,6 +290,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
     "behavior.collect": ("mode", "sample"), "behavior.mode": ("tanh", "samples"), "train.precision": PRECISIONS,
+    "model.actor_dist": ACTOR_DISTS, "behavior.return_norm": RETURN_NORMS,
 }
 #: Integer fields and their bounds (inclusive): sizes are positive and small enough that building the networks
 #: cannot take a machine's memory (a crafted checkpoint's config is checked before anything is allocated).
@@ -296,6 +312,7 @@ FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
     "objective.target_noise": (0.0, 10.0), "objective.spc_std": (1e-6, 100.0), "objective.free_nats": (0.0, 1e4),
     "objective.center_norm": (0.0, 1e6), "behavior.gamma": (0.0, 1.0), "behavior.lam": (0.0, 1.0),
     "behavior.expl_noise": (0.0, 10.0), "behavior.actor_entropy": (0.0, 100.0),
+    "behavior.return_norm_decay": (0.0, 1.0), "behavior.critic_ema": (0.0, 1.0), "behavior.critic_reg": (0.0, 1e6),
     "train.model_lr": (0.0, 1.0), "train.actor_lr": (0.0, 1.0), "train.value_lr": (0.0, 1.0),
     "train.adam_eps": (0.0, 1.0), "train.grad_clip": (0.0, 1e12),
 }
@@ -342,6 +359,9 @@ def validate(cfg: Config) -> Config:
             isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in scales.values()):
         raise ValueError(f"objective.scales must give a finite number for each term of {o.name!r}: "
                          f"{sorted(OBJECTIVE_TERMS[o.name])}; got {scales!r}")
+    if cfg.behavior.critic_reg and not cfg.behavior.critic_ema:
+        raise ValueError("behavior.critic_reg pulls the critic toward the slow EMA critic: it needs "
+                         "behavior.critic_ema > 0")
     if o.name == "tpc" and t.seq_len <= o.warmup:
         raise ValueError(f"train.seq_len ({t.seq_len}) must exceed objective.warmup ({o.warmup}): the temporal "
                          "terms skip the first warmup steps of each sequence")

@@ -6,7 +6,10 @@ import math
 
 import torch
 from torch import nn
-from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+from torch.distributions import Distribution, Independent, Normal, TanhTransform, TransformedDistribution, constraints
+from torch.distributions.utils import broadcast_all
+
+from .config import ACTOR_DISTS
 
 
 def glorot_init(module: nn.Module) -> None:
@@ -103,35 +106,98 @@ def mlp(inp: int, units: int, layers: int, out: int, act: type[nn.Module] = nn.E
 
 
 MODE_SAMPLES = 100  # draws of behavior.mode = samples (the authors' and Dreamer's SampleDist)
+_CDF_EPS = 1e-6
+
+
+def _normal_pdf(x: torch.Tensor) -> torch.Tensor:
+    return torch.exp(-0.5 * x * x) / math.sqrt(2 * math.pi)
+
+
+class TruncatedNormal(Distribution):
+    """``Normal(loc, scale)`` truncated to ``[low, high]``, reparameterised through the inverse CDF: a sample is
+    ``loc + scale * Phi^-1(Phi(alpha) + u (Phi(beta) - Phi(alpha)))``, ``u ~ U(0, 1)``, with ``alpha, beta`` the
+    standardised bounds (DreamerV2's continuous actor). Element-wise; wrap in ``Independent`` for actions."""
+
+    arg_constraints = {"loc": constraints.real, "scale": constraints.positive}
+    has_rsample = True
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, low: float = -1.0, high: float = 1.0):
+        self.loc, self.scale = broadcast_all(loc, scale)
+        self.low, self.high = low, high
+        super().__init__(self.loc.shape, validate_args=False)
+
+    @constraints.dependent_property
+    def support(self) -> constraints.Constraint:
+        return constraints.interval(self.low, self.high)
+
+    def _cdf_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return (torch.special.ndtr((self.low - self.loc) / self.scale),
+                torch.special.ndtr((self.high - self.loc) / self.scale))
+
+    def rsample(self, sample_shape: tuple[int, ...] = ()) -> torch.Tensor:
+        lo, hi = self._cdf_bounds()
+        u = torch.rand(self._extended_shape(torch.Size(sample_shape)), dtype=self.loc.dtype, device=self.loc.device)
+        p = (lo + u * (hi - lo)).clamp(_CDF_EPS, 1 - _CDF_EPS)
+        return (self.loc + self.scale * torch.special.ndtri(p)).clamp(self.low, self.high)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        lo, hi = self._cdf_bounds()
+        z = (value - self.loc) / self.scale
+        return -0.5 * z * z - self.scale.log() - 0.5 * math.log(2 * math.pi) - (hi - lo).clamp_min(1e-12).log()
+
+    @property
+    def mode(self) -> torch.Tensor:
+        return self.loc.clamp(self.low, self.high)
+
+    @property
+    def mean(self) -> torch.Tensor:
+        lo, hi = self._cdf_bounds()
+        a, b = (self.low - self.loc) / self.scale, (self.high - self.loc) / self.scale
+        return self.loc + self.scale * (_normal_pdf(a) - _normal_pdf(b)) / (hi - lo).clamp_min(1e-12)
 
 
 class Actor(nn.Module):
-    """Dreamer's action model: tanh-squashed Normal, ``mean = s * tanh(x / s)``, softplus std (+1e-4)."""
+    """The action model, by ``kind`` (``model.actor_dist``):
+
+    - ``tanh_normal`` (Dreamer, the paper): tanh-squashed Normal, ``mean = s * tanh(x / s)``, softplus std
+      (+1e-4) starting at ``init_std``.
+    - ``trunc_normal`` (DreamerV2, not in the paper): a Normal truncated to [-1, 1], ``mean = tanh(x)``,
+      ``std = 2 sigmoid(x / 2) + 0.1``: the std stays in [0.1, 2.1], so the actor cannot collapse to a
+      saturated bang-bang policy the way a tanh-squashed Normal of unbounded std can.
+    """
 
     def __init__(self, feat_dim: int, action_dim: int, units: int, layers: int,
-                 init_std: float = 5.0, mean_scale: float = 5.0):
+                 init_std: float = 5.0, mean_scale: float = 5.0, kind: str = "tanh_normal"):
         super().__init__()
+        if kind not in ACTOR_DISTS:
+            raise ValueError(f"actor_dist must be one of {ACTOR_DISTS}, got {kind!r}")
         self.net = mlp(feat_dim, units, layers, 2 * action_dim)
         self.raw_init_std = math.log(math.exp(init_std) - 1.0)
         self.mean_scale = mean_scale
+        self.kind = kind
 
     def params(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pre-squash mean ``s * tanh(x / s)`` and std ``softplus(x + raw_init_std) + 1e-4``."""
+        """``(mean, std)`` of the distribution: pre-squash ``s * tanh(x / s)`` and ``softplus(x + raw_init_std)
+        + 1e-4`` (tanh_normal), or ``tanh(x)`` and ``2 sigmoid(x / 2) + 0.1`` (trunc_normal)."""
         mean, std = self.net(feat).float().chunk(2, -1)
+        if self.kind == "trunc_normal":
+            return torch.tanh(mean), 2 * torch.sigmoid(std / 2) + 0.1
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
         return mean, nn.functional.softplus(std + self.raw_init_std) + 1e-4
 
-    @staticmethod
-    def dist(mean: torch.Tensor, std: torch.Tensor) -> TransformedDistribution:
-        """The tanh-squashed Normal of :meth:`params`."""
+    def dist(self, mean: torch.Tensor, std: torch.Tensor) -> Distribution:
+        """The action distribution of :meth:`params`' output (over the whole action vector)."""
+        if self.kind == "trunc_normal":
+            return Independent(TruncatedNormal(mean, std), 1)
         return TransformedDistribution(Independent(Normal(mean, std), 1), [TanhTransform(cache_size=1)])
 
-    def forward(self, feat: torch.Tensor) -> TransformedDistribution:
+    def forward(self, feat: torch.Tensor) -> Distribution:
         return self.dist(*self.params(feat))
 
     @staticmethod
     def summarize(mean: torch.Tensor, std: torch.Tensor) -> dict[str, float]:
-        """Saturation diagnostics: mean |pre-squash mean| (5 = saturated), mean std, mean |mode action|."""
+        """Saturation diagnostics: mean |mean| (tanh_normal: pre-squash, 5 = saturated), mean std, mean |mode
+        action|."""
         mean, std = mean.detach(), std.detach()
         return {"actor/mean_abs": float(mean.abs().mean()), "actor/std": float(std.mean()),
                 "actor/mode_abs": float(torch.tanh(mean).abs().mean())}
@@ -142,12 +208,13 @@ class Actor(nn.Module):
         return self.summarize(*self.params(feat))
 
     def mode(self, feat: torch.Tensor, how: str = "tanh", samples: int = MODE_SAMPLES) -> torch.Tensor:
-        """The executed "mode" action (``behavior.mode``): ``tanh``, the deterministic tanh(mean) (the median of
-        the squashed Normal; at a wide std its density peaks near +-1 instead), or ``samples``, the likeliest of
-        ``samples`` draws under the squashed density, as the authors' and Dreamer's code approximate the mode."""
+        """The executed "mode" action (``behavior.mode``): ``tanh``, the deterministic action (tanh_normal: tanh
+        of the mean, the median of the squashed Normal; at a wide std its density peaks near +-1 instead;
+        trunc_normal: its mode, the mean clipped to [-1, 1]), or ``samples``, the likeliest of ``samples`` draws,
+        as the authors' and Dreamer's code approximate the mode."""
         mean, std = self.params(feat)
         if how == "tanh":
-            return torch.tanh(mean)
+            return mean.clamp(-1, 1) if self.kind == "trunc_normal" else torch.tanh(mean)
         if how != "samples":
             raise ValueError(f"mode must be tanh or samples; got {how!r}")
         dist = self.dist(mean, std)

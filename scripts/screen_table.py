@@ -1,0 +1,111 @@
+"""The table of a screening sweep: each candidate against the baseline, per method, seed by seed.
+
+    python scripts/screen_table.py sweeps/competent_screen.toml
+    python scripts/screen_table.py sweeps/competent_screen.toml --out assets/screens/competent.json
+
+Runs are named ``<candidate>_<method>_s<seed>``; the candidate called ``base`` (``--base``) is the baseline. A
+run's screen score is the mean of its evaluations from ``--from-steps`` env steps on (default 40k: at 5 episodes
+per 10k env steps, the 10 episodes of the 40k and 50k evaluations). Read from each run's card (the export if it
+exists, else the run's own checkpoint, marked "running"). The verdict follows docs/EXPERIMENTS.md's protocol: a
+candidate helps a method where its lowest seed beats the baseline's highest; hurts where its highest is below
+the baseline's lowest; else it is within the seed spread. ``--out`` writes every run's curve and score as JSON
+(what is committed: the runs themselves stay in runs/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from tpc_core.checkpoint import CheckpointError, read_card  # noqa: E402
+from tpc_core.files import write_text  # noqa: E402
+from tpc_core.sweep_file import load_sweep  # noqa: E402
+
+NAME = re.compile(r"^(?P<candidate>.+)_(?P<method>[a-z_]+?)_s(?P<seed>\d+)$")
+
+
+def run_records(sweep_path: str | Path, from_steps: int) -> list[dict]:
+    """One record per run of the sweep that has a card: candidate, method, seed, curve, score, state."""
+    sweep = load_sweep(sweep_path)
+    out = []
+    for run in sweep.runs:
+        m = NAME.match(run.name)
+        if not m:
+            continue
+        state, card = "exported", None
+        for path, st in ((ROOT / run.export, "exported"), (ROOT / run.out / "checkpoint.safetensors", "running")):
+            try:
+                card, state = read_card(path), st
+                break
+            except CheckpointError:
+                continue
+        if card is None:
+            continue
+        curve = [(e.env_steps, e.return_mean, len(e.returns) or 1) for e in card.eval]
+        late = [(r, n) for s, r, n in curve if s >= from_steps]
+        score = sum(r * n for r, n in late) / sum(n for _, n in late) if late else None
+        out.append({"run": run.name, "candidate": m["candidate"], "method": m["method"], "seed": int(m["seed"]),
+                    "state": state, "env_steps": card.env_steps, "wall_time_s": round(card.wall_time_s, 1),
+                    "curve": [{"env_steps": s, "return": round(r, 1), "episodes": n} for s, r, n in curve],
+                    "score": None if score is None else round(score, 1)})
+    return out
+
+
+def verdict(cand: list[float], base: list[float]) -> str:
+    if not cand or not base:
+        return "-"
+    if len(cand) < 2 or len(base) < 2:
+        return "n=1: no verdict"
+    if min(cand) > max(base):
+        return "helps (beyond the spread)"
+    if max(cand) < min(base):
+        return "hurts (beyond the spread)"
+    return "within the seed spread"
+
+
+def table(records: list[dict], base: str = "base") -> str:
+    """Markdown: per method and candidate, the scores per seed, their mean, the ratio to the baseline's mean."""
+    rows = ["| method | candidate | scores by seed | mean | vs base | verdict |", "|---|---|---|---|---|---|"]
+    methods = sorted({r["method"] for r in records})
+    for method in methods:
+        cands = list(dict.fromkeys(r["candidate"] for r in records if r["method"] == method))
+        scores = {c: {r["seed"]: r for r in records if r["method"] == method and r["candidate"] == c} for c in cands}
+        base_scores = [r["score"] for r in scores.get(base, {}).values() if r["score"] is not None]
+        base_mean = sum(base_scores) / len(base_scores) if base_scores else None
+        for c in cands:
+            got = [r["score"] for r in scores[c].values() if r["score"] is not None]
+            seeds = ", ".join(f"s{s}: {'-' if r['score'] is None else r['score']}"
+                              f"{' (running)' if r['state'] == 'running' else ''}"
+                              for s, r in sorted(scores[c].items()))
+            mean = sum(got) / len(got) if got else None
+            ratio = f"{mean / base_mean:.2f}x" if mean is not None and base_mean and c != base else "-"
+            rows.append(f"| {method} | {c} | {seeds} | {'-' if mean is None else f'{mean:.1f}'} | {ratio} | "
+                        f"{'baseline' if c == base else verdict(got, base_scores)} |")
+    return "\n".join(rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("sweep", help="A screening sweep file (runs named <candidate>_<method>_s<seed>).")
+    p.add_argument("--from-steps", type=int, default=40_000, help="Evaluations from this many env steps count.")
+    p.add_argument("--base", default="base", help="The baseline's candidate name.")
+    p.add_argument("--out", help="Write every run's curve and score to this JSON file.")
+    args = p.parse_args()
+    records = run_records(args.sweep, args.from_steps)
+    if not records:
+        sys.exit(f"no run of {args.sweep} has a checkpoint yet")
+    print(table(records, args.base))
+    if args.out:
+        write_text(args.out, json.dumps({"sweep": str(args.sweep), "from_steps": args.from_steps,
+                                         "runs": records}, indent=1))
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,158 @@
+"""The behaviour-learning options that the competent-agents screen measures, each on a fixed case against a direct
+computation, and the `paper` preset left as published."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from tpc_core import behavior
+from tpc_core.agent import Agent
+from tpc_core.config import METHODS, make_config, to_dict
+from tpc_core.nets import Actor, TruncatedNormal
+
+#: The `paper` preset of every method as it was before these options existed (written by the commit before them).
+PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
+NEW_FIELDS = {"model": {"actor_dist"},
+              "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"}}
+
+
+def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
+    old = json.loads(PAPER_SNAPSHOT.read_text())
+    for method in METHODS:
+        new = json.loads(json.dumps(to_dict(make_config("paper", method))))
+        for section, names in NEW_FIELDS.items():
+            for name in names:
+                new[section].pop(name)
+        assert new == old[method], method
+        cfg = make_config("paper", method)
+        assert cfg.model.actor_dist == "tanh_normal" and cfg.behavior.return_norm == "none"
+        assert cfg.behavior.critic_ema == 0 and cfg.behavior.critic_reg == 0
+
+
+def test_truncated_normal_stays_in_bounds_integrates_to_one_and_has_the_closed_form_mean():
+    loc, scale = torch.tensor([0.9, -0.3, 0.0]), torch.tensor([0.1, 2.0, 0.5])
+    dist = TruncatedNormal(loc, scale)
+    torch.manual_seed(0)
+    x = dist.rsample((100_000,))
+    assert x.min() >= -1 and x.max() <= 1
+    grid = torch.linspace(-1, 1, 20_001)[:, None].expand(-1, 3)
+    mass = dist.log_prob(grid).exp().mean(0) * 2  # the density's integral over [-1, 1]
+    torch.testing.assert_close(mass, torch.ones(3), atol=2e-3, rtol=0)
+    torch.testing.assert_close(x.mean(0), dist.mean, atol=1e-2, rtol=0)
+    # against the untruncated density, renormalised: log N(x; mu, s) - log Z
+    z = torch.special.ndtr((1 - loc) / scale) - torch.special.ndtr((-1 - loc) / scale)
+    direct = torch.distributions.Normal(loc, scale).log_prob(torch.tensor([0.5, 0.5, 0.5])) - z.log()
+    torch.testing.assert_close(dist.log_prob(torch.tensor([0.5, 0.5, 0.5])), direct)
+
+
+def test_truncated_normal_samples_carry_gradients_to_mean_and_std():
+    loc = torch.tensor([0.2], requires_grad=True)
+    scale = torch.tensor([0.5], requires_grad=True)
+    torch.manual_seed(0)
+    TruncatedNormal(loc, scale).rsample((1000,)).mean().backward()
+    assert loc.grad is not None and loc.grad.item() > 0.5  # moving the mean moves the samples
+    assert scale.grad is not None and math.isfinite(scale.grad.item())
+
+
+def test_the_truncated_actor_bounds_its_std_and_acts_at_its_mode():
+    torch.manual_seed(0)
+    actor = Actor(8, 2, 16, 1, kind="trunc_normal")
+    with torch.no_grad():
+        actor.net[-1].bias.copy_(torch.tensor([30.0, -30.0, 30.0, -30.0]))  # extreme pre-activations
+    feat = torch.zeros(4, 8)
+    mean, std = actor.params(feat)
+    assert torch.all(std >= 0.1) and torch.all(std <= 2.1) and torch.all(mean.abs() <= 1)
+    torch.testing.assert_close(actor.mode(feat), mean.clamp(-1, 1))
+    assert actor(feat).rsample().shape == (4, 2) and actor(feat).log_prob(actor.mode(feat)).shape == (4,)
+    with pytest.raises(ValueError, match="actor_dist must be one of"):
+        Actor(8, 2, 16, 1, kind="beta")
+
+
+def test_percentile_scale_is_the_ema_of_the_5_to_95_range_floored_at_one():
+    norm = behavior.PercentileScale(decay=0.99)
+    first = torch.arange(101, dtype=torch.float32)  # percentiles 5 and 95 are 5 and 95
+    assert float(norm.update(first)) == pytest.approx(90.0)  # the first batch sets the EMA
+    second = first * 2  # 10 and 190
+    assert float(norm.update(second)) == pytest.approx(0.99 * 90 + 0.01 * 180)
+    small = behavior.PercentileScale()
+    assert float(small.update(torch.linspace(0, 0.5, 50))) == 1.0  # small returns are not scaled up
+
+
+def test_return_normalisation_divides_the_actor_returns_by_the_scale(fake_batch):
+    """On a fixed batch, the actor's gradient with return_norm = percentile (and no entropy) is the plain
+    gradient divided by max(1, P95 - P5) of the same returns."""
+    grads, scales = {}, {}
+    for norm in ("none", "percentile"):
+        cfg = make_config("debug", "tpc", behavior={"return_norm": norm, "actor_entropy": 0.0})
+        torch.manual_seed(0)
+        agent = Agent(cfg, 1, device="cpu")
+        batch = fake_batch(cfg)
+        torch.manual_seed(1)
+        loss, _, out = agent.model_loss(batch)
+        start = out.states.map(lambda x: x.detach().flatten(0, 1))
+        torch.manual_seed(2)
+        im = agent.imagine_returns(start)
+        returns = im.returns
+        if norm == "percentile":
+            scale = agent.return_scale.update(returns)
+            flat = returns.detach().flatten()
+            expected = (torch.quantile(flat, 0.95) - torch.quantile(flat, 0.05)).clamp_min(1.0)
+            torch.testing.assert_close(scale, expected)
+            returns, scales[norm] = returns / scale, float(scale)
+        behavior.actor_loss(returns).backward()
+        grads[norm] = torch.cat([p.grad.flatten() for p in agent.actor.parameters()])
+    torch.testing.assert_close(grads["percentile"] * scales["percentile"], grads["none"], rtol=1e-4, atol=1e-7)
+
+
+def test_the_slow_critic_moves_toward_the_critic_at_its_rate():
+    target, source = torch.nn.Linear(3, 1), torch.nn.Linear(3, 1)
+    before = [p.clone() for p in target.parameters()]
+    behavior.ema_update(target, source, 0.02)
+    for t, b, s in zip(target.parameters(), before, source.parameters(), strict=True):
+        torch.testing.assert_close(t, 0.98 * b + 0.02 * s)
+
+
+def test_the_critic_regulariser_pulls_toward_the_slow_values():
+    value, returns, slow = torch.tensor([[1.0], [2.0]]), torch.tensor([[1.0], [2.0]]), torch.tensor([[3.0], [2.0]])
+    assert float(behavior.value_loss(value, returns)) == 0.0
+    # 1/2 (1 - 3)^2 at the first step, summed over steps, mean over starts
+    assert float(behavior.value_loss(value, returns, slow=slow, reg=1.0)) == pytest.approx(2.0)
+    assert float(behavior.value_loss(value, returns, slow=slow, reg=0.5)) == pytest.approx(1.0)
+
+
+def test_the_slow_critic_agent_updates_its_target_every_update_and_bootstraps_from_the_critic(fake_batch):
+    cfg = make_config("debug", "tpc", behavior={"critic_ema": 0.5, "critic_reg": 1.0, "target_every": 2})
+    torch.manual_seed(0)
+    agent = Agent(cfg, 1, device="cpu")
+    before = [p.clone() for p in agent.target_value.parameters()]
+    agent.train_step(fake_batch(cfg))
+    after = list(agent.target_value.parameters())
+    value = list(agent.value.parameters())
+    for a, b, v in zip(after, before, value, strict=True):  # the EMA moved half way to the updated critic
+        torch.testing.assert_close(a, 0.5 * b + 0.5 * v)
+    with pytest.raises(ValueError, match="critic_reg .* needs behavior.critic_ema > 0"):
+        make_config("debug", "tpc", behavior={"critic_reg": 1.0})
+
+
+@pytest.mark.parametrize("change", [{"model": {"actor_dist": "trunc_normal"}},
+                                    {"behavior": {"return_norm": "percentile"}},
+                                    {"behavior": {"critic_ema": 0.02, "critic_reg": 1.0}}])
+def test_each_option_trains_saves_and_loads(tmp_path, fake_batch, change):
+    from tpc_core import checkpoint
+
+    cfg = make_config("debug", "dreamer", **change)
+    torch.manual_seed(0)
+    agent = Agent(cfg, 1, device="cpu")
+    metrics = agent.train_step(fake_batch(cfg))
+    assert all(math.isfinite(v) for v in metrics.values())
+    path = checkpoint.save(tmp_path / "a.safetensors", agent, {}, optimizer=True)
+    loaded = checkpoint.load(path, resume=True)[0]
+    for k, v in agent.state_dict().items():
+        assert torch.equal(v, loaded.state_dict()[k]), k
+    obs = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    torch.testing.assert_close(loaded.act(obs)[0], agent.act(obs)[0])

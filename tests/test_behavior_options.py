@@ -17,7 +17,7 @@ from tpc_core.nets import Actor, TruncatedNormal
 
 #: The `paper` preset of every method as it was before these options existed (written by the commit before them).
 PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
-NEW_FIELDS = {"model": {"actor_dist"},
+NEW_FIELDS = {"model": {"actor_dist", "norm_act", "gru"}, "objective": {"kl_balance"},
               "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"}}
 
 
@@ -31,7 +31,8 @@ def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
         assert new == old[method], method
         cfg = make_config("paper", method)
         assert cfg.model.actor_dist == "tanh_normal" and cfg.behavior.return_norm == "none"
-        assert cfg.behavior.critic_ema == 0 and cfg.behavior.critic_reg == 0
+        assert cfg.behavior.critic_ema == 0 and cfg.behavior.critic_reg == 0 and cfg.objective.kl_balance == 0
+        assert cfg.model.norm_act == "elu" and cfg.model.gru == "gru"
 
 
 def test_truncated_normal_stays_in_bounds_integrates_to_one_and_has_the_closed_form_mean():
@@ -140,6 +141,8 @@ def test_the_slow_critic_agent_updates_its_target_every_update_and_bootstraps_fr
 
 
 @pytest.mark.parametrize("change", [{"model": {"actor_dist": "trunc_normal"}},
+                                    {"model": {"norm_act": "ln_silu", "gru": "ln_gru"}},
+                                    {"objective": {"kl_balance": 0.8, "free_nats": 1.0}},
                                     {"behavior": {"return_norm": "percentile"}},
                                     {"behavior": {"critic_ema": 0.02, "critic_reg": 1.0}}])
 def test_each_option_trains_saves_and_loads(tmp_path, fake_batch, change):
@@ -156,3 +159,46 @@ def test_each_option_trains_saves_and_loads(tmp_path, fake_batch, change):
         assert torch.equal(v, loaded.state_dict()[k]), k
     obs = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
     torch.testing.assert_close(loaded.act(obs)[0], agent.act(obs)[0])
+
+
+def test_kl_balancing_keeps_the_value_and_splits_the_gradient_between_prior_and_posterior():
+    from tpc_core.objectives import _kl
+    from tpc_core.rssm import Latent
+
+    def latent():
+        g = torch.Generator().manual_seed(0)
+        t = [torch.randn(3, 4, generator=g).requires_grad_() for _ in range(4)]
+        pm, ps, qm, qs = t[0], t[1].exp(), t[2], t[3].exp()
+        return Latent(torch.zeros(3, 2), qm, qm, pm, ps, qm, qs), t
+
+    plain, balanced = latent(), latent()
+    value = _kl(plain[0], free_nats=0.0)
+    alpha = 0.8
+    bal = _kl(balanced[0], free_nats=0.0, balance=alpha)
+    torch.testing.assert_close(value, bal)  # the same number
+    value.backward()
+    bal.backward()
+    for i, share in ((0, alpha), (2, 1 - alpha)):  # prior mean gets alpha of the gradient, posterior mean the rest
+        torch.testing.assert_close(balanced[1][i].grad, share * plain[1][i].grad)
+    # free nats clip each side as defined: below the threshold no gradient reaches either
+    low, t = latent()
+    assert float(_kl(low, free_nats=1e6, balance=alpha)) == -1e6
+    _kl(low, free_nats=1e6, balance=alpha).backward()
+    assert all(x.grad is None or float(x.grad.abs().sum()) == 0 for x in t)
+
+
+def test_layernorm_gru_keeps_its_state_at_first_and_the_options_keep_the_default_names():
+    from tpc_core.nets import LayerNormGRUCell
+
+    torch.manual_seed(0)
+    cell = LayerNormGRUCell(4, 6)
+    x, h = torch.randn(5, 4), torch.randn(5, 6)
+    out = cell(x, h)
+    assert out.shape == (5, 6) and torch.all(out.abs() <= torch.maximum(h.abs(), torch.ones(())) + 1e-6)
+    # update bias -1: at the start the new state stays nearer the old one than the candidate
+    assert float((out - h).abs().mean()) < float(h.abs().mean())
+    plain = set(Agent(make_config("debug", "tpc"), 1, device="cpu").state_dict())
+    ln = set(Agent(make_config("debug", "tpc", model={"norm_act": "ln_silu", "gru": "ln_gru"}), 1,
+                   device="cpu").state_dict())
+    assert "wm.rssm.prior_net.2.weight" in plain and "wm.rssm.gru.weight_ih" in plain  # as shipped files hold
+    assert "wm.rssm.gru.norm.weight" in ln and "wm.rssm.prior_net.1.weight" in ln  # the LayerNorm after Linear

@@ -78,8 +78,8 @@ class WorldModel(nn.Module):
         self.precision = precision
         self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
         self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
-                         o.posterior, m.min_std, o.smoothing)
-        self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, 1)
+                         o.posterior, m.min_std, o.smoothing, m.norm_act, m.gru)
+        self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, 1, m.norm_act)
         self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
         self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
                          if o.name == "cvrl" else None)
@@ -139,8 +139,8 @@ class Agent(nn.Module):
         self.wm = WorldModel(cfg, action_dim, self.precision)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
-                           m.actor_dist)
-        self.value = mlp(feat, m.units, m.value_layers, 1)
+                           m.actor_dist, m.norm_act)
+        self.value = mlp(feat, m.units, m.value_layers, 1, m.norm_act)
         # only where asked: its buffers would be tensors that files written without the option do not have
         self.return_scale = (behavior.PercentileScale(cfg.behavior.return_norm_decay)
                              if cfg.behavior.return_norm == "percentile" else None)

@@ -61,6 +61,10 @@ class ModelConfig:
                                         "paper's) | trunc_normal (DreamerV2's: a Normal truncated to [-1, 1], "
                                         "mean tanh(x), std 2 sigmoid(x / 2) + 0.1).")
     init: str = _f("glorot", "Weight init: glorot (Keras default, as the authors' TF code) | torch (PyTorch default).")
+    norm_act: str = _f("elu", "Hidden layers of every MLP (RSSM, code, heads, actor): elu (Dreamer, the paper) | "
+                              "ln_silu (DreamerV3: Linear, LayerNorm, SiLU).")
+    gru: str = _f("gru", "The RSSM's recurrent cell: gru (the paper's) | ln_gru (DreamerV2: LayerNorm over the "
+                         "gates, update bias -1).")
 
 
 @dataclass(frozen=True)
@@ -86,6 +90,8 @@ class ObjectiveConfig:
     warmup: int = _f(5, "Leading time steps of each sequence left out of the temporal terms (authors' code: "
                         "warm_up = 5; the paper's sums run from t = 2, i.e. 1).")
     free_nats: float = _f(3.0, "Free nats of the KL term (dreamer, cvrl).")
+    kl_balance: float = _f(0.0, "Not in the paper: alpha of DreamerV2's KL balancing, alpha KL(sg(q) || p) + "
+                                "(1 - alpha) KL(q || sg(p)) (theirs 0.8; 0: the plain KL) (dreamer, cvrl).")
     center_norm: float = _f(0.0, "Authors' code only: coefficient of -||mean s||^2 (their value 0.01).")
     anneal_consistency: bool = _f(False, "Authors' code only: anneal lambda2 from 0.05 to its scale.")
 
@@ -279,6 +285,10 @@ MASK_MODES = ("segmentation", "color_key")
 ACTOR_DISTS = ("tanh_normal", "trunc_normal")
 #: ``behavior.return_norm``: the paper's plain returns, or DreamerV3's percentile-range normalisation.
 RETURN_NORMS = ("none", "percentile")
+#: ``model.norm_act``: the hidden layers of every MLP (Dreamer's ELU, or DreamerV3's LayerNorm + SiLU).
+NORM_ACTS = ("elu", "ln_silu")
+#: ``model.gru``: the RSSM's recurrent cell (the paper's GRU, or DreamerV2's LayerNorm GRU).
+GRUS = ("gru", "ln_gru")
 OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl")
 #: The terms each objective family returns (``objective.scales`` must name exactly these).
 OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"recon", "kl", "reward"},
@@ -290,7 +300,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
     "behavior.collect": ("mode", "sample"), "behavior.mode": ("tanh", "samples"), "train.precision": PRECISIONS,
-    "model.actor_dist": ACTOR_DISTS, "behavior.return_norm": RETURN_NORMS,
+    "model.actor_dist": ACTOR_DISTS, "behavior.return_norm": RETURN_NORMS, "model.norm_act": NORM_ACTS,
+    "model.gru": GRUS,
 }
 #: Integer fields and their bounds (inclusive): sizes are positive and small enough that building the networks
 #: cannot take a machine's memory (a crafted checkpoint's config is checked before anything is allocated).
@@ -312,7 +323,8 @@ FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
     "objective.target_noise": (0.0, 10.0), "objective.spc_std": (1e-6, 100.0), "objective.free_nats": (0.0, 1e4),
     "objective.center_norm": (0.0, 1e6), "behavior.gamma": (0.0, 1.0), "behavior.lam": (0.0, 1.0),
     "behavior.expl_noise": (0.0, 10.0), "behavior.actor_entropy": (0.0, 100.0),
-    "behavior.return_norm_decay": (0.0, 1.0), "behavior.critic_ema": (0.0, 1.0), "behavior.critic_reg": (0.0, 1e6),
+    "behavior.return_norm_decay": (0.0, 1.0), "objective.kl_balance": (0.0, 1.0), "behavior.critic_ema": (0.0, 1.0),
+    "behavior.critic_reg": (0.0, 1e6),
     "train.model_lr": (0.0, 1.0), "train.actor_lr": (0.0, 1.0), "train.value_lr": (0.0, 1.0),
     "train.adam_eps": (0.0, 1.0), "train.grad_clip": (0.0, 1e12),
 }

@@ -9,7 +9,7 @@ from torch import nn
 from torch.distributions import Distribution, Independent, Normal, TanhTransform, TransformedDistribution, constraints
 from torch.distributions.utils import broadcast_all
 
-from .config import ACTOR_DISTS
+from .config import ACTOR_DISTS, NORM_ACTS
 
 
 def glorot_init(module: nn.Module) -> None:
@@ -95,14 +95,42 @@ class ConvDecoder(nn.Module):
         return x.reshape(*lead, *x.shape[1:])
 
 
-def mlp(inp: int, units: int, layers: int, out: int, act: type[nn.Module] = nn.ELU) -> nn.Sequential:
-    """``layers`` hidden layers of ``units`` with ``act``, then a linear output of size ``out``."""
+def hidden_layer(inp: int, units: int, norm_act: str = "elu") -> list[nn.Module]:
+    """One hidden layer by ``model.norm_act``: ``Linear, ELU`` (Dreamer, the paper) or ``Linear, LayerNorm,
+    SiLU`` (DreamerV3; not in the paper)."""
+    if norm_act == "ln_silu":
+        return [nn.Linear(inp, units), nn.LayerNorm(units), nn.SiLU()]
+    if norm_act != "elu":
+        raise ValueError(f"norm_act must be one of {NORM_ACTS}, got {norm_act!r}")
+    return [nn.Linear(inp, units), nn.ELU()]
+
+
+def mlp(inp: int, units: int, layers: int, out: int, norm_act: str = "elu") -> nn.Sequential:
+    """``layers`` hidden layers of ``units`` (:func:`hidden_layer`), then a linear output of size ``out``."""
     mods: list[nn.Module] = []
     for _ in range(layers):
-        mods += [nn.Linear(inp, units), act()]
+        mods += hidden_layer(inp, units, norm_act)
         inp = units
     mods.append(nn.Linear(inp, out))
     return nn.Sequential(*mods)
+
+
+class LayerNormGRUCell(nn.Module):
+    """DreamerV2's GRU cell (not in the paper): one linear map of ``[x, h]`` to the reset, candidate and update
+    parts, LayerNorm over them, ``update = sigmoid(u + update_bias)`` with ``update_bias = -1`` (the cell starts
+    by keeping its state), ``h' = update * tanh(reset * cand) + (1 - update) * h``."""
+
+    def __init__(self, inp: int, hidden: int, update_bias: float = -1.0):
+        super().__init__()
+        self.linear = nn.Linear(inp + hidden, 3 * hidden)
+        self.norm = nn.LayerNorm(3 * hidden)
+        self.update_bias = update_bias
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        reset, cand, update = self.norm(self.linear(torch.cat([x, h], -1))).chunk(3, -1)
+        cand = torch.tanh(torch.sigmoid(reset) * cand)
+        update = torch.sigmoid(update + self.update_bias)
+        return update * cand + (1 - update) * h
 
 
 MODE_SAMPLES = 100  # draws of behavior.mode = samples (the authors' and Dreamer's SampleDist)
@@ -167,11 +195,11 @@ class Actor(nn.Module):
     """
 
     def __init__(self, feat_dim: int, action_dim: int, units: int, layers: int,
-                 init_std: float = 5.0, mean_scale: float = 5.0, kind: str = "tanh_normal"):
+                 init_std: float = 5.0, mean_scale: float = 5.0, kind: str = "tanh_normal", norm_act: str = "elu"):
         super().__init__()
         if kind not in ACTOR_DISTS:
             raise ValueError(f"actor_dist must be one of {ACTOR_DISTS}, got {kind!r}")
-        self.net = mlp(feat_dim, units, layers, 2 * action_dim)
+        self.net = mlp(feat_dim, units, layers, 2 * action_dim, norm_act)
         self.raw_init_std = math.log(math.exp(init_std) - 1.0)
         self.mean_scale = mean_scale
         self.kind = kind

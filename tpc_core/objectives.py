@@ -108,17 +108,28 @@ def tpc(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     return terms
 
 
-def _kl(s: Latent, free_nats: float) -> torch.Tensor:
-    """Dreamer's KL(q(s_t | h_t, e_t) || p(s_t | h_t)), averaged, then clipped below at free nats."""
-    kl = kl_divergence(Normal(s.post_mean, s.post_std), Normal(s.prior_mean, s.prior_std)).sum(-1)
-    return -torch.clamp_min(kl.mean(), free_nats)
+def _kl(s: Latent, free_nats: float, balance: float = 0.0) -> torch.Tensor:
+    """Dreamer's KL(q(s_t | h_t, e_t) || p(s_t | h_t)), averaged, then clipped below at free nats.
+
+    ``balance = alpha > 0`` (not in the paper; DreamerV2's KL balancing): ``alpha KL(sg(q) || p) + (1 - alpha)
+    KL(q || sg(p))``, each averaged and clipped at free nats: the same value, but the prior learns ``alpha``
+    of the gradient and the posterior the rest, so the prior moves toward the posterior faster than the
+    posterior is regularised toward a poor prior."""
+    def kl(post: tuple[torch.Tensor, torch.Tensor], prior: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        return torch.clamp_min(kl_divergence(Normal(*post), Normal(*prior)).sum(-1).mean(), free_nats)
+
+    post, prior = (s.post_mean, s.post_std), (s.prior_mean, s.prior_std)
+    if not balance:
+        return -kl(post, prior)
+    sg_post, sg_prior = (post[0].detach(), post[1].detach()), (prior[0].detach(), prior[1].detach())
+    return -(balance * kl(sg_post, prior) + (1 - balance) * kl(post, sg_prior))
 
 
 def dreamer(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     """Dreamer (Hafner et al. 2020): Gaussian image reconstruction + KL (free nats) + reward."""
     mean = out.decode(out.states.feat()).float()
     recon = gaussian_log_prob(out.image.flatten(-3), mean.flatten(-3), 1.0)
-    return {"recon": recon.mean(), "kl": _kl(out.states, cfg.free_nats), "reward": _reward(out)}
+    return {"recon": recon.mean(), "kl": _kl(out.states, cfg.free_nats, cfg.kl_balance), "reward": _reward(out)}
 
 
 def cvrl(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
@@ -126,7 +137,8 @@ def cvrl(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     z = out.embed.flatten(0, 1)  # (N, E)
     feat = out.states.feat().flatten(0, 1)  # (N, F)
     scores = feat @ (z @ out.bilinear).T  # scores[i, j] = z_j^T W s_i
-    return {"contrastive": info_nce(scores).mean(), "kl": _kl(out.states, cfg.free_nats), "reward": _reward(out)}
+    return {"contrastive": info_nce(scores).mean(), "kl": _kl(out.states, cfg.free_nats, cfg.kl_balance),
+            "reward": _reward(out)}
 
 
 OBJECTIVES: dict[str, Callable[[ModelOutput, ObjectiveConfig], dict[str, torch.Tensor]]] = {

@@ -19,6 +19,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .nets import LayerNormGRUCell, hidden_layer, mlp
+
 STD_FLOOR = 1e-4  # numerical guard only (the authors' prior has no minimum std)
 
 
@@ -56,20 +58,24 @@ class RSSM(nn.Module):
     """The recurrent dynamics F; objective-agnostic (the objectives read the returned :class:`Latent`)."""
 
     def __init__(self, code_dim: int, deter_dim: int, hidden: int, action_dim: int, embed_dim: int,
-                 posterior: str = "deterministic", min_std: float = 0.0, smoothing: bool = True):
+                 posterior: str = "deterministic", min_std: float = 0.0, smoothing: bool = True,
+                 norm_act: str = "elu", gru: str = "gru"):
+        """``norm_act`` and ``gru`` (``model.norm_act``, ``model.gru``): the paper's ELU layers and GRU, or
+        DreamerV3's LayerNorm + SiLU layers and DreamerV2's LayerNorm GRU (:mod:`tpc_core.nets`)."""
         super().__init__()
         if posterior not in ("deterministic", "stochastic"):
             raise ValueError(f"posterior must be deterministic or stochastic, got {posterior!r}")
+        if gru not in ("gru", "ln_gru"):
+            raise ValueError(f"gru must be gru or ln_gru, got {gru!r}")
         self.code_dim, self.deter_dim = code_dim, deter_dim
         self.posterior, self.min_std, self.smoothing = posterior, min_std, smoothing
-        self.img_in = nn.Sequential(nn.Linear(code_dim + action_dim, hidden), nn.ELU())
-        self.gru = nn.GRUCell(hidden, deter_dim)
-        self.prior_net = nn.Sequential(nn.Linear(deter_dim, hidden), nn.ELU(), nn.Linear(hidden, 2 * code_dim))
+        self.img_in = nn.Sequential(*hidden_layer(code_dim + action_dim, hidden, norm_act))
+        self.gru = nn.GRUCell(hidden, deter_dim) if gru == "gru" else LayerNormGRUCell(hidden, deter_dim)
+        self.prior_net = mlp(deter_dim, hidden, 1, 2 * code_dim, norm_act)
         if posterior == "deterministic":  # the encoder's code MLP (200 ELU -> 30): part of E, not of q
-            self.code_net = nn.Sequential(nn.Linear(embed_dim, hidden), nn.ELU(), nn.Linear(hidden, code_dim))
+            self.code_net = mlp(embed_dim, hidden, 1, code_dim, norm_act)
         else:
-            self.post_net = nn.Sequential(nn.Linear(deter_dim + embed_dim, hidden), nn.ELU(),
-                                          nn.Linear(hidden, 2 * code_dim))
+            self.post_net = mlp(deter_dim + embed_dim, hidden, 1, 2 * code_dim, norm_act)
 
     @property
     def feat_dim(self) -> int:

@@ -174,7 +174,7 @@ def test_unknown_names_and_split() -> None:
         make_background("noise")
     with pytest.raises(ValueError, match="train, test"):
         make_background("motion", split="val")
-    assert set(BACKGROUNDS) == {"none", "video", "random", "motion"}
+    assert set(BACKGROUNDS) == {"none", "video", "random", "motion", "dial"}
 
 
 def test_gl_backend_choice_and_missing_packages(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -186,3 +186,85 @@ def test_gl_backend_choice_and_missing_packages(monkeypatch: pytest.MonkeyPatch)
     monkeypatch.setattr(render, "_GL_ERROR", message)
     with pytest.raises(RuntimeError, match="libosmesa6"):
         render.require_gl()
+
+
+def _dial(p: float, seed: int = 0, split: str = "train"):
+    from tpc_core.envs.backgrounds import DialBackground
+
+    source = DialBackground(64, split, jump_p=p)
+    source.reset(np.random.default_rng(seed))
+    return source
+
+
+def test_dial_at_zero_plays_one_clip_smoothly_as_the_video_background() -> None:
+    source = _dial(0.0)
+    sched = [source.schedule(t) for t in range(300)]
+    assert len({(c, m) for c, _, m in sched}) == 1  # one clip, one mirroring: never a jump
+    clip = source.clips[sched[0][0]]
+    n = len(clip.frames)
+    steps = [abs(b[1] - a[1]) for a, b in zip(sched, sched[1:], strict=False)]
+    assert n > 1 and all(s == 1 for s in steps)  # one frame on or back (ping-pong) every step
+    assert np.array_equal(source.frame(7), clip.frames[sched[7][1]][:, ::-1] if sched[7][2] else
+                          clip.frames[sched[7][1]])
+
+
+def test_dial_at_one_draws_every_step_independently_as_the_random_background() -> None:
+    source = _dial(1.0)
+    sched = [source.schedule(t) for t in range(400)]
+    assert all(source.segment_start(t) == t for t in range(400))  # a new segment every step
+    clips = np.array([c for c, _, _ in sched])
+    # independent draws: consecutive clips agree about as often as chance (1 / number of clips), not always
+    same = float(np.mean(clips[1:] == clips[:-1]))
+    assert same < 0.1 + 1.0 / len(source.clips)
+    assert 0.35 < np.mean([m for _, _, m in sched]) < 0.65  # mirrored half the time
+
+
+@pytest.mark.parametrize("p", [0.1, 0.5, 0.8])
+def test_dial_jumps_at_rate_p_and_follows_the_clip_between_jumps(p) -> None:
+    source = _dial(p, seed=3)
+    T = 4000
+    starts = [source.segment_start(t) for t in range(T)]
+    jumps = sum(starts[t] == t for t in range(1, T))
+    rate = jumps / (T - 1)
+    assert abs(rate - p) < 4 * np.sqrt(p * (1 - p) / (T - 1)), (rate, p)  # within 4 standard errors
+    for t in range(1, 200):  # without a jump, the next frame is the clip's next (ping-pong) frame
+        if starts[t] != t:
+            (c0, i0, m0), (c1, i1, m1) = source.schedule(t - 1), source.schedule(t)
+            assert c0 == c1 and m0 == m1 and abs(i1 - i0) <= 1
+
+
+def test_dial_is_a_pure_function_of_the_seed_and_the_same_on_every_machine() -> None:
+    a, b = _dial(0.5, seed=11), _dial(0.5, seed=11)
+    order = [37, 3, 250, 4, 600, 0]  # queried out of order (a) and in order (b): the same frames per step
+    got = {t: a.schedule(t) for t in order}
+    assert all(got[t] == b.schedule(t) for t in sorted(order))
+    assert all(np.array_equal(a.frame(t), b.frame(t)) for t in order)
+    # the jump flags and each segment's draws come from numpy's seeded PCG64 streams alone (never from timing or
+    # the machine), so a seed gives one schedule everywhere: pinned against a direct computation
+    assert a._episode_seed == int(np.random.default_rng(11).integers(2**63))
+    flags = np.random.default_rng([a._episode_seed, 0, 0]).random(a.BLOCK) < 0.5
+    starts, last = [], 0
+    for t in range(a.BLOCK):
+        last = t if (t == 0 or flags[t]) else last
+        starts.append(last)
+    assert [a.segment_start(t) for t in range(a.BLOCK)] == starts
+    other = _dial(0.5, seed=12)
+    assert [other.schedule(t) for t in range(50)] != [a.schedule(t) for t in range(50)]
+
+
+def test_dial_uses_the_split_of_the_corpus_and_bad_p_is_a_clear_error() -> None:
+    from tpc_core.envs.backgrounds import DialBackground
+
+    train, test = _dial(0.5, split="train"), _dial(0.5, split="test")
+    assert {c.name for c in train.clips}.isdisjoint({c.name for c in test.clips})
+    for bad in (-0.1, 1.5, float("nan"), "0.5", True):
+        with pytest.raises(ValueError, match="jump_p .* must be a number from 0 to 1"):
+            DialBackground(64, jump_p=bad)
+    with pytest.raises(ValueError, match="jump_p"):
+        make_background("video", jump_p=2.0)
+    assert "dial" in BACKGROUNDS
+    from tpc_core.config import make_config
+
+    with pytest.raises(ValueError, match="env.jump_p must be a finite number from 0 to 1; got 1.5"):
+        make_config("debug", "tpc", env={"background": "dial", "jump_p": 1.5})
+    assert make_config("debug", "tpc", env={"background": "dial", "jump_p": 0.0}).env.jump_p == 0.0

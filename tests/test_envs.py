@@ -217,7 +217,7 @@ def test_video_dir_warns_about_unreadable_files(tmp_path: Path) -> None:
 
 
 def test_backgrounds_registry_is_complete() -> None:
-    assert set(BACKGROUNDS) == {"none", "video", "random", "motion"}
+    assert set(BACKGROUNDS) == {"none", "video", "random", "motion", "dial"}
     assert len(TASKS) == 7 and TASKS["cup_catch"] == ("ball_in_cup", "catch")
 
 
@@ -239,3 +239,18 @@ def test_proprio_is_the_task_observation_of_a_stored_state() -> None:
         assert after_step.obs.shape == env.obs_shape
         with pytest.raises(ValueError, match="state has shape"):
             env.proprio(state[:-1])
+
+
+@pytest.mark.parametrize("jump_p", [0.0, 1.0])
+def test_the_dial_background_composites_with_the_exact_mask(jump_p) -> None:
+    with make_env("cartpole_swingup", "dial", seed=4, jump_p=jump_p, **FAST) as env:
+        steps = rollout(env, actions_for(env, 4))
+        state, t = env.physics_state(), 4
+        plain = env.render_state(state, "none")
+        obs, mask = steps[-1].obs, steps[-1].mask
+        assert np.array_equal(plain.mask, mask) and mask.any() and (~mask).any()
+        assert np.array_equal(obs[mask], plain.obs[mask])
+        assert np.array_equal(obs[~mask], env.source.frame(t)[~mask])
+        assert env.source.jump_p == jump_p
+    with pytest.raises(ValueError, match="jump_p"):
+        make_env("cartpole_swingup", "dial", jump_p=-1, **FAST)

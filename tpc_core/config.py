@@ -40,6 +40,8 @@ class EnvConfig:
                     "source-disjoint splits; every preset) | legacy (the 15 clips that runs made before this "
                     "field trained on).")
     mask_mode: str = _f("segmentation", "Background mask: segmentation (exact) | color_key (published code).")
+    jump_p: float = _f(0.5, "The `dial` background's predictability knob: the probability per step that its clip "
+                            "jumps to a random frame of a random clip (0: a smooth video; 1: as `random`).")
 
 
 @dataclass(frozen=True)
@@ -276,10 +278,10 @@ TASKS: dict[str, tuple[str, str]] = {
     "cup_catch": ("ball_in_cup", "catch"),
     "cartpole_balance": ("cartpole", "balance"),
 }
-BACKGROUND_NAMES = ("none", "video", "random", "motion")
+BACKGROUND_NAMES = ("none", "video", "random", "motion", "dial")
 #: Bundled clip sets (``env.clips``; :mod:`tpc_core.envs.corpus`) and the backgrounds that use them.
 CLIP_SETS = ("natural", "legacy")
-CLIP_BACKGROUNDS = ("video", "random")
+CLIP_BACKGROUNDS = ("video", "random", "dial")
 MASK_MODES = ("segmentation", "color_key")
 #: ``model.actor_dist``: Dreamer's tanh-squashed Normal (the paper's), or DreamerV2's truncated Normal.
 ACTOR_DISTS = ("tanh_normal", "trunc_normal")
@@ -319,6 +321,7 @@ BOUNDS: dict[str, tuple[int, int]] = {
 }
 #: Float fields that must be finite and inside (low, high), bounds inclusive.
 FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
+    "env.jump_p": (0.0, 1.0),
     "model.min_std": (0.0, 10.0), "model.actor_init_std": (1e-6, 100.0), "model.actor_mean_scale": (1e-6, 100.0),
     "objective.target_noise": (0.0, 10.0), "objective.spc_std": (1e-6, 100.0), "objective.free_nats": (0.0, 1e4),
     "objective.center_norm": (0.0, 1e6), "behavior.gamma": (0.0, 1.0), "behavior.lam": (0.0, 1.0),
@@ -435,10 +438,12 @@ def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", 
     behaviour before the field) and without the ``train`` fields named in ``ignore``: two runs with equal
     settings differ only in those (add ``"seed"`` to compare seeds of one setting). Precision is a speed
     choice of the machine (tpc_core.precision), not part of the algorithm. ``env.clips`` counts only where the
-    background shows bundled clips."""
+    background shows bundled clips, ``env.jump_p`` only under the dial background."""
     out = json.loads(json.dumps(to_dict(from_dict(data))))
     for key in ignore:
         out["train"].pop(key)
     if out["env"]["background"] not in CLIP_BACKGROUNDS or out["env"]["video_dir"] is not None:
         out["env"].pop("clips")
+    if out["env"]["background"] != "dial":
+        out["env"].pop("jump_p")
     return out

@@ -12,6 +12,11 @@ The observation is ``composite(foreground, mask, frame(t)) = where(mask, foregro
   the same split, randomly mirrored. Temporally unpredictable, with natural-image statistics.
 - ``motion``: a colour checkerboard translating by a fixed integer velocity with wrap-around
   (paper appendix, "simplistic motion"): ``frame(t + 1) == np.roll(frame(t), velocity, axis=(0, 1))``.
+- ``dial``: predictability as a knob (not in the paper; its sec. 3.2 says an optimal TPC encoder may discard
+  only what is unpredictable in time): a natural clip plays smoothly, as ``video``, and at every step after
+  the first it jumps, with probability ``jump_p`` (``env.jump_p``), to a random frame of a random clip, randomly
+  mirrored, and plays on from there. ``jump_p = 0`` is a smooth video, as predictable as the agent;
+  ``jump_p = 1`` an independent draw per step, as ``random``.
 """
 
 from __future__ import annotations
@@ -159,18 +164,89 @@ class MotionBackground(BackgroundSource):
         return np.roll(self._base, shift, axis=(0, 1))
 
 
+def check_jump_p(jump_p: float) -> float:
+    """``jump_p`` if it is a probability, else a ``ValueError`` that says what it must be."""
+    if isinstance(jump_p, bool) or not isinstance(jump_p, int | float) or not 0.0 <= float(jump_p) <= 1.0:
+        raise ValueError(f"jump_p (the dial background's jump probability per step) must be a number from 0 to 1; "
+                         f"got {jump_p!r}")
+    return float(jump_p)
+
+
+class DialBackground(BackgroundSource):
+    """A clip that plays smoothly and jumps, with probability ``jump_p`` per step, to a random frame of a random
+    clip (randomly mirrored). ``frame(t)`` is a pure function of the episode seed and ``t``: the jump flags come
+    in fixed blocks of :data:`BLOCK` steps, each block from its own seeded generator, and each segment's clip,
+    start and mirror from a generator seeded by the step it starts at."""
+
+    name = "dial"
+    BLOCK = 256
+
+    def __init__(self, image_size: int = 64, split: str = "train",
+                 video_dir: str | os.PathLike | None = None, clips: str = "natural", jump_p: float = 0.5) -> None:
+        super().__init__(image_size, split, video_dir, clips)
+        self.jump_p = check_jump_p(jump_p)
+        self.clips: list[Clip] = load_clips(split, image_size, video_dir, clips=clips)
+        self._episode_seed: int | None = None
+        self._starts: list[int] = []  # the step the segment showing step t started at, for t < len
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self._episode_seed = int(rng.integers(2**63))
+        self._starts = []
+
+    def jumps(self, block: int) -> np.ndarray:
+        """Whether the background jumps at each step of ``block`` (steps ``block * BLOCK`` on; never at 0)."""
+        flags = np.random.default_rng([self._episode_seed, 0, block]).random(self.BLOCK) < self.jump_p
+        if block == 0:
+            flags[0] = True  # step 0 starts the first segment
+        return flags
+
+    def segment_start(self, t: int) -> int:
+        """The step at which the segment shown at step ``t`` started (its last jump)."""
+        while len(self._starts) <= t:
+            block = len(self._starts) // self.BLOCK
+            for i, jump in enumerate(self.jumps(block)):
+                step = block * self.BLOCK + i
+                self._starts.append(step if jump else self._starts[-1])
+        return self._starts[t]
+
+    def schedule(self, t: int) -> tuple[int, int, bool]:
+        """``(clip index, frame index, mirrored)`` shown at step ``t``."""
+        if self._episode_seed is None:
+            raise RuntimeError("DialBackground.frame called before reset()")
+        start = self.segment_start(t)
+        draw = np.random.default_rng([self._episode_seed, 1, start])
+        c = int(draw.integers(len(self.clips)))
+        n, first = len(self.clips[c].frames), int(draw.integers(len(self.clips[c].frames)))
+        mirror = bool(draw.integers(2))
+        if n == 1:
+            return c, 0, mirror
+        i = (first + t - start) % (2 * n - 2)  # ping-pong playback, as the video background
+        return c, (i if i < n else 2 * n - 2 - i), mirror
+
+    def frame(self, t: int) -> np.ndarray:
+        c, i, mirror = self.schedule(t)
+        image = self.clips[c].frames[i]
+        return image[:, ::-1] if mirror else image
+
+
 BACKGROUNDS: dict[str, type[BackgroundSource]] = {
     "none": NoBackground,
     "video": VideoBackground,
     "random": RandomBackground,
     "motion": MotionBackground,
+    "dial": DialBackground,
 }
 
 
 def make_background(name: str, image_size: int = 64, split: str = "train",
-                    video_dir: str | os.PathLike | None = None, clips: str = "natural") -> BackgroundSource:
+                    video_dir: str | os.PathLike | None = None, clips: str = "natural",
+                    jump_p: float = 0.5) -> BackgroundSource:
     """Build the named source; ValueError lists the valid names. ``clips`` names the bundled clip set
-    (natural | legacy) used when ``video_dir`` is None."""
+    (natural | legacy) used when ``video_dir`` is None; ``jump_p`` is the dial's jump probability per step (the
+    other backgrounds ignore it)."""
     if name not in BACKGROUNDS:
         raise ValueError(f"unknown background {name!r}; valid backgrounds: {', '.join(BACKGROUNDS)}")
+    if name == "dial":
+        return DialBackground(image_size, split, video_dir, clips, jump_p)
+    check_jump_p(jump_p)
     return BACKGROUNDS[name](image_size, split, video_dir, clips)

@@ -58,7 +58,7 @@ class PixelEnv:
                  action_repeat: int = 2, seed: int = 0, split: str = "train",
                  video_dir: str | os.PathLike | None = None, mask_mode: str = "segmentation",
                  episode_steps: int = 1000, camera: int | None = None, shadows: bool = False,
-                 clips: str = "natural") -> None:
+                 clips: str = "natural", jump_p: float = 0.5) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
         if background not in BACKGROUNDS:
@@ -74,7 +74,7 @@ class PixelEnv:
         self.task, self.background, self.split = task, background, split
         self.image_size, self.action_repeat, self.seed = image_size, action_repeat, seed
         self.mask_mode, self.episode_steps, self.video_dir = mask_mode, episode_steps, video_dir
-        self.clips = clips
+        self.clips, self.jump_p = clips, jump_p
         self.obs_shape = (image_size, image_size, 3)
         seeds = np.random.SeedSequence(seed).spawn(2)
         domain, name = TASKS[task]
@@ -94,7 +94,7 @@ class PixelEnv:
                   if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) in FLOOR_NAMES]
         self._renderer = SceneRenderer(model, image_size, image_size, camera=self.camera,
                                        background_geoms=floors, shadows=shadows)
-        self.source: BackgroundSource = make_background(background, image_size, split, video_dir, clips)
+        self.source: BackgroundSource = make_background(background, image_size, split, video_dir, clips, jump_p)
         self._scratch = mujoco.MjData(model)
         self._proprio_physics = None  # a physics copy for proprio(), made on first use
         self._alt_sources: dict[str, BackgroundSource] = {}
@@ -183,7 +183,8 @@ class PixelEnv:
         if isinstance(background, BackgroundSource):
             return background
         if background not in self._alt_sources:
-            source = make_background(background, self.image_size, self.split, self.video_dir, self.clips)
+            source = make_background(background, self.image_size, self.split, self.video_dir, self.clips,
+                                     self.jump_p)
             source.reset(np.random.default_rng([self.seed, 1 + list(BACKGROUNDS).index(background)]))
             self._alt_sources[background] = source
         return self._alt_sources[background]
@@ -208,11 +209,12 @@ class PixelEnv:
 def make_env(task: str, background: str = "none", *, image_size: int = 64, action_repeat: int = 2,
              seed: int = 0, split: str = "train", video_dir: str | os.PathLike | None = None,
              mask_mode: str = "segmentation", episode_steps: int = 1000, camera: int | None = None,
-             shadows: bool = False, clips: str = "natural") -> PixelEnv:
-    """Build a :class:`PixelEnv`; see docs/ENVIRONMENTS.md for every argument."""
+             shadows: bool = False, clips: str = "natural", jump_p: float = 0.5) -> PixelEnv:
+    """Build a :class:`PixelEnv`; see docs/ENVIRONMENTS.md for every argument (``jump_p``: the ``dial``
+    background's jump probability per step)."""
     return PixelEnv(task, background, image_size=image_size, action_repeat=action_repeat, seed=seed,
                     split=split, video_dir=video_dir, mask_mode=mask_mode,
-                    episode_steps=episode_steps, camera=camera, shadows=shadows, clips=clips)
+                    episode_steps=episode_steps, camera=camera, shadows=shadows, clips=clips, jump_p=jump_p)
 
 
 def render_with_background(env: PixelEnv, state: np.ndarray,

@@ -17,7 +17,8 @@ from tpc_core.nets import Actor, TruncatedNormal
 
 #: The `paper` preset of every method as it was before these options existed (written by the commit before them).
 PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
-NEW_FIELDS = {"model": {"actor_dist", "norm_act", "gru"}, "objective": {"kl_balance"},
+NEW_FIELDS = {"env": {"jump_p"}, "model": {"actor_dist", "norm_act", "gru", "reward_head", "value_head"},
+              "objective": {"kl_balance"},
               "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"}}
 
 
@@ -33,6 +34,7 @@ def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
         assert cfg.model.actor_dist == "tanh_normal" and cfg.behavior.return_norm == "none"
         assert cfg.behavior.critic_ema == 0 and cfg.behavior.critic_reg == 0 and cfg.objective.kl_balance == 0
         assert cfg.model.norm_act == "elu" and cfg.model.gru == "gru"
+        assert cfg.model.reward_head == "gaussian" and cfg.model.value_head == "mse"
 
 
 def test_truncated_normal_stays_in_bounds_integrates_to_one_and_has_the_closed_form_mean():
@@ -143,6 +145,7 @@ def test_the_slow_critic_agent_updates_its_target_every_update_and_bootstraps_fr
 @pytest.mark.parametrize("change", [{"model": {"actor_dist": "trunc_normal"}},
                                     {"model": {"norm_act": "ln_silu", "gru": "ln_gru"}},
                                     {"objective": {"kl_balance": 0.8, "free_nats": 1.0}},
+                                    {"model": {"reward_head": "twohot", "value_head": "twohot"}},
                                     {"behavior": {"return_norm": "percentile"}},
                                     {"behavior": {"critic_ema": 0.02, "critic_reg": 1.0}}])
 def test_each_option_trains_saves_and_loads(tmp_path, fake_batch, change):
@@ -202,3 +205,38 @@ def test_layernorm_gru_keeps_its_state_at_first_and_the_options_keep_the_default
                    device="cpu").state_dict())
     assert "wm.rssm.prior_net.2.weight" in plain and "wm.rssm.gru.weight_ih" in plain  # as shipped files hold
     assert "wm.rssm.gru.norm.weight" in ln and "wm.rssm.prior_net.1.weight" in ln  # the LayerNorm after Linear
+
+
+def test_symlog_two_hot_round_trips_and_its_log_prob_peaks_at_the_target():
+    from tpc_core import twohot
+
+    y = torch.tensor([-1000.0, -3.7, -0.2, 0.0, 0.05, 1.0, 12.5, 400.0])
+    torch.testing.assert_close(twohot.symexp(twohot.symlog(y)), y, rtol=1e-5, atol=1e-6)
+    target = twohot.encode(y)
+    assert target.shape == (8, twohot.BINS)
+    torch.testing.assert_close(target.sum(-1), torch.ones(8))
+    assert int((target > 0).sum(-1).max()) <= 2  # two neighbouring bins at most
+    # the expected bin of the two-hot is symlog(y) itself: decoding its (log) weights gives y back
+    torch.testing.assert_close(twohot.decode(torch.log(target + 1e-30)), y, rtol=1e-4, atol=1e-4)
+    # a head whose softmax is the target scores best on it
+    best = twohot.log_prob(torch.log(target + 1e-30), y)
+    flat = twohot.log_prob(torch.zeros(8, twohot.BINS), y)
+    assert torch.all(best > flat)
+    assert float(twohot.decode(torch.zeros(1, twohot.BINS))) == pytest.approx(0.0, abs=1e-5)  # zero-init: 0
+
+
+def test_the_two_hot_heads_start_flat_and_their_loss_is_the_cross_entropy(fake_batch):
+    from tpc_core import twohot
+
+    cfg = make_config("debug", "tpc", model={"reward_head": "twohot", "value_head": "twohot"})
+    torch.manual_seed(0)
+    agent = Agent(cfg, 1, device="cpu")
+    feat = torch.randn(5, agent.wm.rssm.feat_dim)
+    torch.testing.assert_close(agent.wm.reward_mean(feat), torch.zeros(5), atol=1e-5, rtol=0)
+    batch = fake_batch(cfg)
+    _, terms, out = agent.model_loss(batch)
+    expected = twohot.log_prob(out.reward_logits, out.reward).mean()
+    torch.testing.assert_close(terms["reward"], expected)
+    logits, returns = torch.zeros(3, 4, twohot.BINS), torch.full((3, 4), 2.0)
+    loss = behavior.twohot_value_loss(logits, returns)
+    torch.testing.assert_close(loss, -twohot.log_prob(logits, returns).sum(0).mean())

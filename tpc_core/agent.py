@@ -13,7 +13,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from . import behavior
+from . import behavior, twohot
 from .config import Config, ObjectiveConfig, validate
 from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
@@ -67,6 +67,16 @@ def nce_bounds(objective: ObjectiveConfig, steps: int, batch: int) -> dict[str, 
     return {f"bound/{name}": math.log(v) for name, v in k.items()}
 
 
+def head_size(kind: str) -> int:
+    """Outputs of a reward or value head: one mean, or DreamerV3's two-hot bins (:mod:`tpc_core.twohot`)."""
+    return twohot.BINS if kind == "twohot" else 1
+
+
+def head_mean(out: torch.Tensor, kind: str) -> torch.Tensor:
+    """A reward or value head's prediction from its outputs ``(..., head_size(kind))``."""
+    return twohot.decode(out) if kind == "twohot" else out.squeeze(-1)
+
+
 class WorldModel(nn.Module):
     """Encoder, RSSM, reward head, and the objective's extra parts (Dreamer's decoder, CVRL's critic W)."""
 
@@ -79,7 +89,7 @@ class WorldModel(nn.Module):
         self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
         self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
                          o.posterior, m.min_std, o.smoothing, m.norm_act, m.gru)
-        self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, 1, m.norm_act)
+        self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, head_size(m.reward_head), m.norm_act)
         self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
         self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
                          if o.name == "cvrl" else None)
@@ -107,7 +117,7 @@ class WorldModel(nn.Module):
             return self.decoder(feat).float()
 
     def reward_mean(self, feat: torch.Tensor) -> torch.Tensor:
-        return self.reward(feat).squeeze(-1)
+        return head_mean(self.reward(feat), self.cfg.model.reward_head)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
         """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
@@ -118,8 +128,11 @@ class WorldModel(nn.Module):
         feat = states.feat()
         if not self.cfg.objective.reward_grad_to_encoder:
             feat = feat.detach()  # separate reward model: no reward gradient into encoder or dynamics
-        return ModelOutput(states, embed, image, reward, self.reward_mean(feat),
-                           decode=self.decode if self.decoder is not None else None, bilinear=self.bilinear)
+        out = self.reward(feat)
+        logits = out if self.cfg.model.reward_head == "twohot" else None
+        return ModelOutput(states, embed, image, reward, head_mean(out, self.cfg.model.reward_head),
+                           decode=self.decode if self.decoder is not None else None, bilinear=self.bilinear,
+                           reward_logits=logits)
 
 
 class Agent(nn.Module):
@@ -140,12 +153,16 @@ class Agent(nn.Module):
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
                            m.actor_dist, m.norm_act)
-        self.value = mlp(feat, m.units, m.value_layers, 1, m.norm_act)
+        self.value = mlp(feat, m.units, m.value_layers, head_size(m.value_head), m.norm_act)
         # only where asked: its buffers would be tensors that files written without the option do not have
         self.return_scale = (behavior.PercentileScale(cfg.behavior.return_norm_decay)
                              if cfg.behavior.return_norm == "percentile" else None)
         if m.init == "glorot":
             glorot_init(self)
+        for kind, head in ((m.reward_head, self.wm.reward), (m.value_head, self.value)):
+            if kind == "twohot":  # DreamerV3: a two-hot head starts at zero logits (a flat prediction of 0)
+                nn.init.zeros_(head[-1].weight)
+                nn.init.zeros_(head[-1].bias)
         if self.precision.channels_last:
             self.wm.to(memory_format=torch.channels_last)
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
@@ -212,7 +229,7 @@ class Agent(nn.Module):
         # the hard-copied target critic supplies the bootstrap values; a slow EMA critic (DreamerV3) regularises
         # the critic instead, and the returns bootstrap from the critic itself
         critic = self.target_value if b.target_every and not b.critic_ema else self.value
-        value = critic(feat).squeeze(-1)
+        value = head_mean(critic(feat), self.cfg.model.value_head)
         returns = behavior.lambda_return(reward[:-1], value[1:], value[-1], b.gamma, b.lam)  # (H-1, N)
         mean, std = (torch.stack(x) for x in zip(*params, strict=True))
         return Imagination(states, actions, returns, reward, mean, std,
@@ -251,9 +268,12 @@ class Agent(nn.Module):
                 metrics["actor/entropy"] = float(entropy.detach().mean())
             skipped |= not ok
             feat = states.feat().detach()[:-1]
-            value = self.value(feat).squeeze(-1)
-            slow = self.target_value(feat).squeeze(-1) if b.critic_reg else None
-            v_loss = behavior.value_loss(value, returns, weights, slow, b.critic_reg)
+            kind = self.cfg.model.value_head
+            slow = head_mean(self.target_value(feat), kind) if b.critic_reg else None
+            if kind == "twohot":
+                v_loss = behavior.twohot_value_loss(self.value(feat), returns, weights, slow, b.critic_reg)
+            else:
+                v_loss = behavior.value_loss(self.value(feat).squeeze(-1), returns, weights, slow, b.critic_reg)
             metrics["grad_norm/value"], ok = self._optimize("value", v_loss, list(self.value.parameters()))
             skipped |= not ok
             metrics.update({"loss/actor": float(a_loss.detach()), "loss/value": float(v_loss.detach()),

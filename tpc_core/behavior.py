@@ -50,6 +50,19 @@ def value_loss(value: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor
     return (w * err).sum(0).mean()
 
 
+def twohot_value_loss(logits: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor | None = None,
+                      slow: torch.Tensor | None = None, reg: float = 0.0) -> torch.Tensor:
+    """:func:`value_loss` for a symlog two-hot critic (DreamerV3; not in the paper): the cross-entropy to the
+    two-hot lambda-return, plus ``reg`` times the cross-entropy to the two-hot of the slow critic's values."""
+    from .twohot import log_prob
+
+    w = 1.0 if weights is None else weights
+    nll = -log_prob(logits, returns.detach())
+    if reg and slow is not None:
+        nll = nll - reg * log_prob(logits, slow.detach())
+    return (w * nll).sum(0).mean()
+
+
 class PercentileScale(nn.Module):
     """DreamerV3's return normalisation (Hafner et al. 2023, sec. 3, not in the TPC paper): ``S`` is an EMA
     (decay ``decay``) of the 5th and the 95th percentile of the lambda-returns, and the actor's returns are

@@ -67,6 +67,11 @@ class ModelConfig:
                               "ln_silu (DreamerV3: Linear, LayerNorm, SiLU).")
     gru: str = _f("gru", "The RSSM's recurrent cell: gru (the paper's) | ln_gru (DreamerV2: LayerNorm over the "
                          "gates, update bias -1).")
+    reward_head: str = _f("gaussian", "Reward head: gaussian (paper eq. 6: log N(r; mean, 1)) | twohot (DreamerV3: "
+                                      "symlog two-hot over 255 bins; the reward term is its log-likelihood, which "
+                                      "objective.scales.reward still weighs).")
+    value_head: str = _f("mse", "Value head: mse (paper eq. 9) | twohot (DreamerV3: symlog two-hot, cross-entropy "
+                                "to the two-hot lambda-return).")
 
 
 @dataclass(frozen=True)
@@ -303,7 +308,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
     "behavior.collect": ("mode", "sample"), "behavior.mode": ("tanh", "samples"), "train.precision": PRECISIONS,
     "model.actor_dist": ACTOR_DISTS, "behavior.return_norm": RETURN_NORMS, "model.norm_act": NORM_ACTS,
-    "model.gru": GRUS,
+    "model.gru": GRUS, "model.reward_head": ("gaussian", "twohot"), "model.value_head": ("mse", "twohot"),
 }
 #: Integer fields and their bounds (inclusive): sizes are positive and small enough that building the networks
 #: cannot take a machine's memory (a crafted checkpoint's config is checked before anything is allocated).

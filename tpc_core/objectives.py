@@ -34,6 +34,7 @@ class ModelOutput:
     reward_mean: torch.Tensor  # (T, B) predicted mean of Normal(., 1)
     decode: Callable[[torch.Tensor], torch.Tensor] | None = None  # Dreamer decoder, feat -> image mean
     bilinear: torch.Tensor | None = None  # CVRL critic W, (E, feat_dim)
+    reward_logits: torch.Tensor | None = None  # (T, B, bins) of a two-hot reward head (model.reward_head)
 
 
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float) -> torch.Tensor:
@@ -85,7 +86,12 @@ def _noisy(code: torch.Tensor, std: float) -> torch.Tensor:
 
 
 def _reward(out: ModelOutput) -> torch.Tensor:
-    """Paper eq. 6: log R(r_t | s_t) with R = Normal(mean, 1)."""
+    """Paper eq. 6: log R(r_t | s_t) with R = Normal(mean, 1); with a two-hot reward head (DreamerV3, not in the
+    paper) R is its categorical over symlog bins (:func:`tpc_core.twohot.log_prob`)."""
+    if out.reward_logits is not None:
+        from .twohot import log_prob
+
+        return log_prob(out.reward_logits, out.reward).mean()
     return gaussian_log_prob(out.reward[..., None], out.reward_mean[..., None], 1.0).mean()
 
 

@@ -21,7 +21,7 @@ PROBE_EPOCHS = 3
 PROBE_MAX_FRAMES = 1_500
 #: Backgrounds whose probes fit the balanced loss (the agent's and the background's pixels alike), as the shipped
 #: ones (``scripts/fit_probes.py --loss balanced``): a new natural image every step fills ~99% of a frame.
-BALANCED_PROBE_BACKGROUNDS = ("random",)
+BALANCED_PROBE_BACKGROUNDS = ("random", "dial", "dial@0", "dial@0.5", "dial@1")  # the frame is background
 
 
 @dataclass(frozen=True, eq=False)

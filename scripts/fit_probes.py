@@ -37,6 +37,7 @@ import torch
 
 from tpc_core.analysis.probe_quality import fit_shipped_probes, markdown, merge_reports
 from tpc_core.analysis.probes import PROBE_LOSSES, ProbeSettings
+from tpc_core.cli_config import background_setting
 from tpc_core.files import write_text
 from tpc_core.results.blocks import rewrite_block
 
@@ -44,7 +45,8 @@ from tpc_core.results.blocks import rewrite_block
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", nargs="*", type=Path)
-    p.add_argument("--background", default="none", choices=["none", "video", "random", "motion"])
+    p.add_argument("--background", default="none", type=background_setting,
+                   help="none | video | random | motion | dial | dial@p (the dial at jump probability p)")
     p.add_argument("--policy", type=Path, help="Checkpoint whose policy collects the episodes.")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--test-episodes", type=int, default=2)

@@ -268,3 +268,15 @@ def test_dial_uses_the_split_of_the_corpus_and_bad_p_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="env.jump_p must be a finite number from 0 to 1; got 1.5"):
         make_config("debug", "tpc", env={"background": "dial", "jump_p": 1.5})
     assert make_config("debug", "tpc", env={"background": "dial", "jump_p": 0.0}).env.jump_p == 0.0
+
+
+def test_a_dial_setting_names_its_jump_probability() -> None:
+    from tpc_core.envs.backgrounds import DIAL_SETTINGS, parse_setting
+
+    assert parse_setting("video") == ("video", None) and parse_setting("dial") == ("dial", None)
+    assert [parse_setting(s) for s in DIAL_SETTINGS] == [("dial", 0.0), ("dial", 0.5), ("dial", 1.0)]
+    assert make_background("dial@0.25", jump_p=0.9).jump_p == 0.25  # the setting's p wins
+    for bad, why in (("video@0.5", "only the dial"), ("dial@x", "needs a number"), ("dial@2", "from 0 to 1"),
+                     ("fog", "unknown background")):
+        with pytest.raises(ValueError, match=why):
+            parse_setting(bad)

@@ -254,3 +254,14 @@ def test_the_dial_background_composites_with_the_exact_mask(jump_p) -> None:
         assert env.source.jump_p == jump_p
     with pytest.raises(ValueError, match="jump_p"):
         make_env("cartpole_swingup", "dial", jump_p=-1, **FAST)
+
+
+def test_a_dial_setting_renders_a_stored_state_at_its_own_jump_probability() -> None:
+    with make_env("cartpole_swingup", "dial@0", seed=5, **FAST) as env:
+        assert env.background == "dial" and env.setting == "dial@0" and env.source.jump_p == 0.0
+        steps = rollout(env, actions_for(env, 3))
+        state = env.physics_state()
+        smooth = render_with_background(env, state, "dial@0", 3)
+        jumpy = render_with_background(env, state, "dial@1", 3)
+        assert np.array_equal(smooth.mask, steps[-1].mask) and np.array_equal(jumpy.mask, steps[-1].mask)
+        assert env._alt_sources["dial@1"].jump_p == 1.0 and env._alt_sources["dial@0"].jump_p == 0.0

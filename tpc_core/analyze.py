@@ -21,7 +21,7 @@ import numpy as np
 from .analysis import AnalysisSettings, ProbeSettings, analyze_checkpoint, shared_open_loop, shared_trajectory
 from .analysis.figures import image_grid, open_loop_figure, pca_figure, reconstruction_figure, returns_figure
 from .checkpoint import CheckpointError
-from .config import BACKGROUND_NAMES
+from .cli_config import background_setting
 from .precision import PRECISIONS
 
 FIGURES = ("reconstruction.png", "pca.png", "open_loop.png", "open_loop_frames.png", "returns.png")
@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "beside it).")
     ap.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="Checkpoint files (.safetensors).")
     ap.add_argument("--out", required=True, help="Folder for the PNG figures and analysis.json.")
-    ap.add_argument("--background", default=d.background, choices=list(BACKGROUND_NAMES),
+    ap.add_argument("--background", default=d.background, type=background_setting,
                     help="Background of the analysed episodes.")
     ap.add_argument("--episodes", type=int, default=d.episodes,
                     help="Episodes collected per checkpoint (probe data, PCA, open loop).")

@@ -117,3 +117,15 @@ def merge_dict_overrides(cfg: Config, changes: dict[str, Any]) -> dict[str, Any]
                     raise SystemExit(f"--{section}.{key}: unknown keys {sorted(unknown)}; valid: {sorted(base)}")
                 fields[key] = {**base, **value}
     return changes
+
+
+def background_setting(text: str) -> str:
+    """An argparse type: a background name or a dial setting ``dial@p`` (:func:`tpc_core.envs.backgrounds.
+    parse_setting`), with its error as the message."""
+    from .envs.backgrounds import parse_setting
+
+    try:
+        parse_setting(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text

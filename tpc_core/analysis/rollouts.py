@@ -110,7 +110,7 @@ def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, 
     arrays = {k: np.stack(v) for k, v in data.items()}
     latents = filter_frames(agent, arrays["frames"], arrays["actions"]) if agent is not None else None
     return Rollout(**arrays, returns=arrays["rewards"].sum(1).astype(np.float64), task=env_cfg.task,
-                   background=env.background, split=split, policy=policy, seed=seed, latents=latents)
+                   background=env.setting, split=split, policy=policy, seed=seed, latents=latents)
 
 
 def rerender(env_cfg: EnvConfig, physics: np.ndarray, background: str, split: str = "train", seed: int = 0

@@ -238,14 +238,38 @@ BACKGROUNDS: dict[str, type[BackgroundSource]] = {
 }
 
 
+#: The dial's settings that the app and the study offer (``dial@p``: the dial background at ``jump_p = p``).
+DIAL_SETTINGS = ("dial@0", "dial@0.5", "dial@1")
+
+
+def parse_setting(spec: str) -> tuple[str, float | None]:
+    """A background setting, ``name`` or ``dial@p``: the background's name, and the ``jump_p`` that ``@p`` names
+    (None without one). Anything else is a ``ValueError`` that says what is valid."""
+    if not isinstance(spec, str):
+        raise ValueError(f"a background is a name, got {spec!r}")
+    name, sep, value = spec.partition("@")
+    if name not in BACKGROUNDS:
+        raise ValueError(f"unknown background {spec!r}; valid backgrounds: {', '.join(BACKGROUNDS)} "
+                         f"(and dial@p, p from 0 to 1)")
+    if not sep:
+        return name, None
+    if name != "dial":
+        raise ValueError(f"only the dial background takes @jump_p, got {spec!r}")
+    try:
+        p = float(value)
+    except ValueError:
+        raise ValueError(f"dial@p needs a number p from 0 to 1, got {spec!r}") from None
+    return name, check_jump_p(p)
+
+
 def make_background(name: str, image_size: int = 64, split: str = "train",
                     video_dir: str | os.PathLike | None = None, clips: str = "natural",
                     jump_p: float = 0.5) -> BackgroundSource:
     """Build the named source; ValueError lists the valid names. ``clips`` names the bundled clip set
     (natural | legacy) used when ``video_dir`` is None; ``jump_p`` is the dial's jump probability per step (the
-    other backgrounds ignore it)."""
-    if name not in BACKGROUNDS:
-        raise ValueError(f"unknown background {name!r}; valid backgrounds: {', '.join(BACKGROUNDS)}")
+    other backgrounds ignore it); ``name`` may be a setting ``dial@p`` (:func:`parse_setting`), whose ``p`` wins."""
+    name, named_p = parse_setting(name)
+    jump_p = jump_p if named_p is None else named_p
     if name == "dial":
         return DialBackground(image_size, split, video_dir, clips, jump_p)
     check_jump_p(jump_p)

@@ -22,6 +22,7 @@ from tpc_core.envs.backgrounds import (
     color_key_mask,
     composite,
     make_background,
+    parse_setting,
 )
 from tpc_core.envs.render import SceneRenderer
 from tpc_core.envs.video import check_split
@@ -61,8 +62,9 @@ class PixelEnv:
                  clips: str = "natural", jump_p: float = 0.5) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
-        if background not in BACKGROUNDS:
-            raise ValueError(f"unknown background {background!r}; valid backgrounds: {', '.join(BACKGROUNDS)}")
+        setting = background
+        background, named_p = parse_setting(background)  # a name, or dial@p
+        jump_p = jump_p if named_p is None else named_p
         check_split(split)
         if mask_mode not in MASK_MODES:
             raise ValueError(f"unknown mask_mode {mask_mode!r}; valid modes: {', '.join(MASK_MODES)}")
@@ -72,6 +74,7 @@ class PixelEnv:
         if image_size < 8:
             raise ValueError(f"image_size must be >= 8, got {image_size}")
         self.task, self.background, self.split = task, background, split
+        self.setting = setting  # the background as named: its name, or dial@p
         self.image_size, self.action_repeat, self.seed = image_size, action_repeat, seed
         self.mask_mode, self.episode_steps, self.video_dir = mask_mode, episode_steps, video_dir
         self.clips, self.jump_p = clips, jump_p
@@ -185,7 +188,8 @@ class PixelEnv:
         if background not in self._alt_sources:
             source = make_background(background, self.image_size, self.split, self.video_dir, self.clips,
                                      self.jump_p)
-            source.reset(np.random.default_rng([self.seed, 1 + list(BACKGROUNDS).index(background)]))
+            name = parse_setting(background)[0]  # dial@p: the dial's draws, at its own jump_p
+            source.reset(np.random.default_rng([self.seed, 1 + list(BACKGROUNDS).index(name)]))
             self._alt_sources[background] = source
         return self._alt_sources[background]
 

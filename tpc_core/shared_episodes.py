@@ -23,6 +23,7 @@ from tqdm import tqdm
 from .analysis.rollouts import rerender
 from .checkpoint import load_agent
 from .envs import BACKGROUNDS
+from .envs.backgrounds import parse_setting
 from .replay import Replay
 from .rollout import env_from_config, run_episode
 
@@ -32,8 +33,10 @@ PROVENANCE = "provenance.json"
 def collect(checkpoint: Path, background: str, episodes: int, random_episodes: int, out: Path,
             seed: int = 0) -> dict:
     """Write the episodes into ``out`` (a replay folder) and return the provenance record."""
-    if background not in BACKGROUNDS:
-        raise SystemExit(f"unknown background {background!r}; valid: {', '.join(BACKGROUNDS)}")
+    try:
+        parse_setting(background)  # a name, or dial@p
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     if episodes < 0 or random_episodes < 0 or episodes + random_episodes < 1:
         raise SystemExit("need at least one episode (--episodes and --random-episodes are counts >= 0)")
     replay = Replay(out)
@@ -66,7 +69,8 @@ def collect(checkpoint: Path, background: str, episodes: int, random_episodes: i
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", type=Path, help="The acting policy (e.g. the shipped TPC standard run).")
-    p.add_argument("--background", default="random", help=f"Rendered background: {', '.join(BACKGROUNDS)}.")
+    p.add_argument("--background", default="random",
+                   help=f"Rendered background: {', '.join(BACKGROUNDS)}, or dial@p (the dial at jump probability p).")
     p.add_argument("--episodes", type=int, default=30, help="Policy episodes (with exploration noise).")
     p.add_argument("--random-episodes", type=int, default=5, help="Uniform-random-action episodes.")
     p.add_argument("--seed", type=int, default=0)

@@ -53,8 +53,10 @@ def _prepare_replay(spec: RunSpec, root: Path, log) -> None:
 
     r = spec.replay
     assert r is not None
-    shared = root / Path(spec.out).parent / "shared" / f"{r.policy}-{r.background}-{r.episodes}-{r.random_episodes}"
-    policy = Path(r.policy) if r.policy.endswith(".safetensors") else root / Path(spec.export).parent / \
+    shared = (root / Path(spec.out).parent / "shared" /
+              f"{Path(r.policy).stem}-{r.background}-{r.episodes}-{r.random_episodes}")
+    # a file (relative to the project root), or a run of this sweep by name
+    policy = root / r.policy if r.policy.endswith(".safetensors") else root / Path(spec.export).parent / \
         f"{r.policy}.safetensors"
     lock = shared.with_name(shared.name + ".lock")
     lock.parent.mkdir(parents=True, exist_ok=True)

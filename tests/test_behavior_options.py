@@ -24,8 +24,10 @@ NEW_FIELDS = {"env": {"jump_p"}, "model": {"actor_dist", "norm_act", "gru", "rew
 
 def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
     old = json.loads(PAPER_SNAPSHOT.read_text())
-    for method in METHODS:
+    assert set(old) == set(METHODS) - {"curl", "dbc"}  # the methods that existed then
+    for method in old:
         new = json.loads(json.dumps(to_dict(make_config("paper", method))))
+        new.pop("sac")  # the model-free baselines' section, added since (unused by these methods)
         for section, names in NEW_FIELDS.items():
             for name in names:
                 new[section].pop(name)
@@ -185,7 +187,7 @@ def test_kl_balancing_keeps_the_value_and_splits_the_gradient_between_prior_and_
         torch.testing.assert_close(balanced[1][i].grad, share * plain[1][i].grad)
     # free nats clip each side as defined: below the threshold no gradient reaches either
     low, t = latent()
-    assert float(_kl(low, free_nats=1e6, balance=alpha)) == -1e6
+    assert float(_kl(low, free_nats=1e6, balance=alpha).detach()) == -1e6
     _kl(low, free_nats=1e6, balance=alpha).backward()
     assert all(x.grad is None or float(x.grad.abs().sum()) == 0 for x in t)
 

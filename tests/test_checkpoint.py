@@ -264,12 +264,12 @@ def test_oversized_metadata_and_header_are_refused(tmp_path):
 
 
 def test_the_config_lists_agree_with_the_envs_and_objectives():
-    from tpc_core.config import BACKGROUND_NAMES, OBJECTIVE_NAMES, OBJECTIVE_TERMS, make_config
+    from tpc_core.config import BACKGROUND_NAMES, MODEL_FREE, OBJECTIVE_NAMES, OBJECTIVE_TERMS, make_config
     from tpc_core.envs import BACKGROUNDS
     from tpc_core.objectives import OBJECTIVES
 
-    assert tuple(BACKGROUNDS) == BACKGROUND_NAMES and tuple(OBJECTIVES) == OBJECTIVE_NAMES
-    for method in ("tpc", "dreamer", "cvrl"):
+    assert tuple(BACKGROUNDS) == BACKGROUND_NAMES and (*OBJECTIVES, *MODEL_FREE) == OBJECTIVE_NAMES
+    for method in ("tpc", "dreamer", "cvrl", "curl", "dbc"):
         assert set(make_config("debug", method).objective.scales) == OBJECTIVE_TERMS[method]
 
 

@@ -1,4 +1,5 @@
-"""Every method (TPC, its ablations, Dreamer, CVRL) through the same world model, update, CLI and checkpoints."""
+"""Every method (TPC, its ablations, Dreamer, CVRL; CURL and DBC without a world model) through the same update
+loop, CLI and checkpoints."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import torch
 
 from tpc_core import load_agent
 from tpc_core.agent import Agent
-from tpc_core.config import METHODS, make_config
+from tpc_core.config import METHODS, MODEL_FREE, make_config
 from tpc_core.objectives import OBJECTIVES
 from tpc_core.train import CHECKPOINT, train
 
@@ -17,7 +18,7 @@ def _has_grad(module_or_param) -> bool:
     return any(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
 
 
-@pytest.mark.parametrize("method", sorted(METHODS))
+@pytest.mark.parametrize("method", sorted(m for m in METHODS if m not in MODEL_FREE))  # the world models
 def test_objective_terms_shapes_and_gradients(method, fake_batch):
     torch.manual_seed(0)
     # free nats 0: below them Dreamer's clipped KL has (correctly) no gradient, which would hide the prior's
@@ -70,7 +71,8 @@ def test_scaled_out_terms_give_no_gradient(fake_batch):
 
 
 def test_objectives_registry_covers_every_method():
-    assert {m["name"] for m in METHODS.values()} == set(OBJECTIVES)
+    # the world models' objectives, and the model-free baselines' losses (tpc_core.sac)
+    assert {m["name"] for m in METHODS.values()} == set(OBJECTIVES) | set(MODEL_FREE)
 
 
 @pytest.mark.slow

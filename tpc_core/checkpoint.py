@@ -24,7 +24,7 @@ from safetensors.torch import save_file
 
 from .agent import Agent
 from .card import TrainingCard, from_metrics
-from .config import Config, from_dict, to_dict, validate
+from .config import MODEL_FREE, Config, from_dict, to_dict, validate
 from .files import CheckpointError, atomic_path, read_safetensors
 from .precision import RESOLVED, resolve, workload
 
@@ -92,10 +92,21 @@ ADAM_STATE = ("step", "exp_avg", "exp_avg_sq")
 WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
+def build(cfg: Config, action_dim: int, device: str | torch.device | None = None, precision: str | None = None
+          ) -> Agent:
+    """The agent of ``cfg``'s method: :class:`Agent` (a world model), or :class:`tpc_core.sac.SACAgent` for the
+    model-free baselines (CURL, DBC)."""
+    if cfg.objective.name in MODEL_FREE:
+        from .sac import SACAgent
+
+        return SACAgent(cfg, action_dim, device=device, precision=precision)
+    return Agent(cfg, action_dim, device=device, precision=precision)
+
+
 def _skeleton(cfg: Config, action_dim: int) -> Agent:
     """The agent ``cfg`` describes, on the meta device: the names and shapes of its tensors, nothing allocated."""
     with torch.device("meta"):
-        return Agent(cfg, action_dim, device="meta", precision="fp32")
+        return build(cfg, action_dim, device="meta", precision="fp32")
 
 
 def expected_tensors(cfg: Config, action_dim: int, weights_dtype: torch.dtype = torch.float32
@@ -250,7 +261,7 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     meta, tensors = read(path)
     cfg, card, counters, action_dim = _checked(path, meta)
     check_tensors(path, cfg, action_dim, meta, tensors)
-    agent = Agent(cfg, action_dim, device=device, precision=_asked_precision(precision, resume, card, cfg))
+    agent = build(cfg, action_dim, device=device, precision=_asked_precision(precision, resume, card, cfg))
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}
     try:

@@ -135,6 +135,34 @@ class BehaviorConfig:
 
 
 @dataclass(frozen=True)
+class SacConfig:
+    """The model-free baselines (``curl``, ``dbc``; :mod:`tpc_core.sac`): SAC from stacked pixel frames with an
+    auxiliary representation loss. Defaults: CURL's and DBC's published scripts (docs/MODEL.md)."""
+
+    frame_stack: int = _f(3, "Frames stacked on the channel axis (the observation is the last N frames).")
+    feature_dim: int = _f(50, "Encoder feature size (Linear after the convs, then LayerNorm).")
+    conv_channels: int = _f(32, "Channels of each 3x3 conv layer (the first with stride 2, the rest stride 1).")
+    conv_layers: int = _f(4, "Conv layers of the encoder.")
+    hidden: int = _f(1024, "Units of the actor's and the critics' hidden layers.")
+    actor_lr: float = _f(1e-3, "Adam learning rate of the actor.")
+    critic_lr: float = _f(1e-3, "Adam learning rate of the critics (and the encoder, through them).")
+    encoder_lr: float = _f(1e-3, "Adam learning rate of the encoder's auxiliary loss (CURL's, DBC's).")
+    alpha_lr: float = _f(1e-4, "Adam learning rate of the temperature (beta1 = alpha_beta).")
+    alpha_beta: float = _f(0.5, "Adam beta1 of the temperature.")
+    init_temperature: float = _f(0.1, "Initial entropy temperature alpha.")
+    discount: float = _f(0.99, "Discount of the soft Bellman target.")
+    critic_tau: float = _f(0.01, "Soft target update rate of the critics.")
+    encoder_tau: float = _f(0.05, "Soft target update rate of the encoder.")
+    actor_every: int = _f(2, "Update the actor (and temperature) every N updates.")
+    target_every: int = _f(2, "Soft-update the targets every N updates.")
+    log_std_min: float = _f(-10.0, "Lower bound of the actor's log std (tanh-rescaled).")
+    log_std_max: float = _f(2.0, "Upper bound of the actor's log std.")
+    crop_pad: int = _f(4, "CURL's random crop at 64x64: pad each side by N (edge pixels), crop back to 64 (0: off).")
+    transition_hidden: int = _f(512, "DBC: units of the transition model and the reward decoder.")
+    decoder_weight_decay: float = _f(1e-7, "DBC: weight decay of the transition model and reward decoder.")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Optimisation, data collection and book-keeping."""
 
@@ -170,6 +198,7 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    sac: SacConfig = field(default_factory=SacConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
@@ -191,12 +220,39 @@ METHODS: dict[str, dict[str, Any]] = {
     # CVRL (Ma et al. 2020): bilinear contrastive critic between observation embedding and state + KL.
     "cvrl": dict(name="cvrl", scales={"contrastive": 1.0, "kl": 1.0, "reward": 1.0},
                  posterior="stochastic", smoothing=False),
+    # the model-free baselines (paper sec. 5 and appendix; tpc_core.sac): SAC from pixels, no world model, no
+    # imagination; the scales weigh their auxiliary loss against the critic's
+    # CURL (Laskin et al. 2020): a contrastive term between two crops, bilinear similarity, momentum key encoder.
+    "curl": dict(name="curl", scales={"curl": 1.0}, posterior="stochastic", smoothing=False),
+    # DBC (Zhang et al. 2021): the bisimulation metric in the encoder's features, a learned dynamics and reward.
+    "dbc": dict(name="dbc", scales={"bisim": 1.0, "transition": 1.0, "reward": 1.0}, posterior="stochastic",
+                smoothing=False),
 }
+#: Methods without a world model (SAC from pixels, :mod:`tpc_core.sac`).
+MODEL_FREE = ("curl", "dbc")
 
 #: Changes that a method implies beyond the objective (Dreamer keeps a 0.1 minimum std, no target net).
 _METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
     "dreamer": {"model": {"min_std": 0.1}, "behavior": {"target_every": 0}},
     "cvrl": {"model": {"min_std": 0.1}, "behavior": {"target_every": 0}},
+}
+
+#: The model-free baselines per preset (applied after the preset and the method). Both: one frame per 8 physics
+#: steps (their papers' action repeat on cartpole), replay windows of frame_stack + 1 frames, one update per agent
+#: step (125 per 1,000-step episode) after 1,000 random agent steps (8 episodes). ``paper``: the published
+#: recipes, batch 128 (DBC's paper: lr 1e-5 for critic, actor and encoder, tau 0.005 for Q and the encoder,
+#: log std in [-5, 2]; CURL's scripts: lr 1e-3, tau 0.01 / 0.05, log std in [-10, 2]). ``cpu``: the scripts'
+#: rates at batch 64, sized for 100k env steps on 2 cores (docs/EXPERIMENTS.md). ``debug``: seconds.
+_SAC_STEPS = {"env": {"action_repeat": 8}, "train": {"seq_len": 4, "updates_per_episode": 125, "prefill_episodes": 8}}
+_SAC_PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    "paper": {"curl": {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 128}},
+              "dbc": {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 128},
+                      "sac": {"actor_lr": 1e-5, "critic_lr": 1e-5, "encoder_lr": 1e-5, "critic_tau": 0.005,
+                              "encoder_tau": 0.005, "log_std_min": -5.0}}},
+    "cpu": {m: {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 64}} for m in ("curl", "dbc")},
+    "debug": {m: {"env": {"action_repeat": 8}, "train": {"seq_len": 4},
+                  "sac": {"feature_dim": 8, "conv_channels": 4, "conv_layers": 2, "hidden": 16,
+                          "transition_hidden": 16, "actor_every": 1, "target_every": 1}} for m in ("curl", "dbc")},
 }
 
 
@@ -296,10 +352,11 @@ RETURN_NORMS = ("none", "percentile")
 NORM_ACTS = ("elu", "ln_silu")
 #: ``model.gru``: the RSSM's recurrent cell (the paper's GRU, or DreamerV2's LayerNorm GRU).
 GRUS = ("gru", "ln_gru")
-OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl")
+OBJECTIVE_NAMES = ("tpc", "dreamer", "cvrl", "curl", "dbc")
 #: The terms each objective family returns (``objective.scales`` must name exactly these).
 OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"recon", "kl", "reward"},
-                   "cvrl": {"contrastive", "kl", "reward"}}
+                   "cvrl": {"contrastive", "kl", "reward"}, "curl": {"curl"},
+                   "dbc": {"bisim", "transition", "reward"}}
 #: Enumerated fields and their values.
 CHOICES: dict[str, tuple[str, ...]] = {
     "env.task": tuple(TASKS), "env.background": BACKGROUND_NAMES, "env.mask_mode": MASK_MODES,
@@ -323,6 +380,9 @@ BOUNDS: dict[str, tuple[int, int]] = {
     "train.prefill_episodes": (0, 10**6), "train.updates_per_episode": (0, 10**6),
     "train.pretrain_updates": (0, 10**7), "train.eval_every": (1, 10**9), "train.eval_episodes": (0, 10**4),
     "train.checkpoint_every": (1, 10**6), "train.threads": (0, 1024), "train.seed": (0, 2**63 - 1),
+    "sac.frame_stack": (1, 16), "sac.feature_dim": (1, 4096), "sac.conv_channels": (1, 512), "sac.conv_layers": (1, 8),
+    "sac.hidden": (1, 8192), "sac.actor_every": (1, 10**6), "sac.target_every": (1, 10**6),
+    "sac.crop_pad": (0, 16), "sac.transition_hidden": (1, 8192),
 }
 #: Float fields that must be finite and inside (low, high), bounds inclusive.
 FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
@@ -335,6 +395,10 @@ FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
     "behavior.critic_reg": (0.0, 1e6),
     "train.model_lr": (0.0, 1.0), "train.actor_lr": (0.0, 1.0), "train.value_lr": (0.0, 1.0),
     "train.adam_eps": (0.0, 1.0), "train.grad_clip": (0.0, 1e12),
+    "sac.actor_lr": (0.0, 1.0), "sac.critic_lr": (0.0, 1.0), "sac.encoder_lr": (0.0, 1.0), "sac.alpha_lr": (0.0, 1.0),
+    "sac.alpha_beta": (0.0, 1.0), "sac.init_temperature": (1e-8, 1e3), "sac.discount": (0.0, 1.0),
+    "sac.critic_tau": (0.0, 1.0), "sac.encoder_tau": (0.0, 1.0), "sac.log_std_min": (-20.0, 0.0),
+    "sac.log_std_max": (-5.0, 10.0), "sac.decoder_weight_decay": (0.0, 1.0),
 }
 
 
@@ -387,6 +451,9 @@ def validate(cfg: Config) -> Config:
                          "terms skip the first warmup steps of each sequence")
     if t.batch < 2:
         raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
+    if o.name in MODEL_FREE and t.seq_len != cfg.sac.frame_stack + 1:
+        raise ValueError(f"train.seq_len ({t.seq_len}) must be sac.frame_stack + 1 ({cfg.sac.frame_stack + 1}) "
+                         f"for {o.name}: a replay window is the stacked frames and the next one")
     if cfg.env.video_dir is not None and not isinstance(cfg.env.video_dir, str):
         raise ValueError(f"env.video_dir must be a path or None; got {cfg.env.video_dir!r}")
     return cfg
@@ -406,6 +473,8 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
     cfg = replace(cfg, method=method, objective=dict(METHODS[method]), **_METHOD_EXTRAS.get(method, {}))
     if method == "dreamer" and preset in _DREAMER_BATCH:
         cfg = replace(cfg, train={"batch": _DREAMER_BATCH[preset]})
+    if method in MODEL_FREE:
+        cfg = replace(cfg, **_SAC_PRESETS[preset][method])
     cfg = replace(cfg, **changes) if changes else cfg
     return validate(cfg)
 

@@ -120,7 +120,7 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         torch.manual_seed(t.seed)
         rng = np.random.default_rng(t.seed)
         env_probe = env_for(cfg, t.seed)
-        agent = Agent(cfg, env_probe.action_dim)
+        agent = checkpoint.build(cfg, env_probe.action_dim)
         env_probe.close()
         counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_time": 0.0, "next_eval": t.eval_every}
         card = TrainingCard.for_config(cfg)

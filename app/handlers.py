@@ -314,9 +314,20 @@ def reward_weight(ctx: AppContext, scale: Any) -> tuple[Any, str]:
     picked = [i for i in infos if i.reward_scale == value]
     rows = "\n".join(f"| {i.method} | {i.task} | {i.background} | {i.env_steps} | "
                      f"{_return_cell(i)} | {i.name} |" for i in picked)
-    status = (f"**λ4 = {value:g}**: {len(picked)} checkpoint(s)\n\n| method | task | background | env steps | "
-              f"last eval return | name |\n|---|---|---|---|---|---|\n{rows}")
+    status = (f"{reward_weight_pairs(ctx)}\n\n**λ4 = {value:g}**: {len(picked)} checkpoint(s)\n\n| method | task | "
+              f"background | env steps | last eval return | name |\n|---|---|---|---|---|---|\n{rows}")
     return figures.reward_figure(infos, value), status
+
+
+def reward_weight_pairs(ctx: AppContext) -> str:
+    """The tab's answer: each setting trained at several λ4, side by side (final policies, mean ± std over seeds,
+    n, both clip splits) with the measured verdict (:mod:`tpc_core.results.reward_weight`)."""
+    from tpc_core.results.evaluation import RESULTS, load_results
+    from tpc_core.results.reward_weight import markdown, weight_groups
+
+    groups = weight_groups(ctx.catalog.checkpoint_dir, load_results(RESULTS))
+    return ("### What the reward weight does\nThe same setting at each λ4, final policies (many-episode evaluations "
+            "where recorded, else the last evaluation of the card):\n\n" + markdown(groups))
 
 
 def start_training(ctx: AppContext, state: Any, preset: Any, method: Any, background: Any, scale: Any,

@@ -428,3 +428,46 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
     assert screen.verdict([100, 300], [150, 200]) == "within the seed spread"
     assert screen.verdict([100, 120], [150, 200]) == "hurts (beyond the spread)"
     assert screen.verdict([500], [150, 200]) == "n=1: no verdict"
+
+
+def test_reward_weight_pairs_come_from_the_evaluation_records(tmp_path):
+    """A small fake set: one setting at lambda4 = 1 (two seeds) and 1000 (one seed), evaluated on both clip
+    splits; another method at one weight only (no pair); a seed at 1000 with another InfoNCE set (another
+    setting, left out of the pair)."""
+    from tpc_core.card import Evaluation
+    from tpc_core.results.evaluation import checkpoint_hash, key_of
+    from tpc_core.results.reward_weight import markdown, weight_groups
+
+    folder = tmp_path / "ck"
+    results = {}
+
+    def run(name, method, scale, test, train, **objective):
+        cfg = make_config("debug", method, env={"background": "video"},
+                          objective={"scales": {**make_config("debug", method).objective.scales, "reward": scale},
+                                     **objective})
+        agent = Agent(cfg, 1)
+        path = checkpoint.save(folder / f"{name}.safetensors", agent,
+                               {"method": method, "background": "video", "eval_split": "test",
+                                "eval": [Evaluation(100, 999.0, 0.0, [999.0])]}, optimizer=False, half=True)
+        results[key_of(path)] = {"sha256": checkpoint_hash(path), "split": "test", "mean": test, "episodes": 10,
+                                 "splits": {"test": {"mean": test, "returns": [test] * 10},
+                                            "train": {"mean": train, "returns": [train] * 10}}}
+
+    run("tpc_r1_s0", "tpc", 1.0, 80.0, 100.0)
+    run("tpc_r1_s1", "tpc", 1.0, 100.0, 120.0)
+    run("tpc_r1000_s0", "tpc", 1000.0, 180.0, 170.0)
+    run("tpc_r1000_step", "tpc", 1000.0, 500.0, 500.0, negatives="batch")  # another setting
+    run("dreamer_r1_s0", "dreamer", 1.0, 120.0, 110.0)
+    groups = weight_groups(folder, results)
+    assert len(groups) == 1
+    g = groups[0]
+    assert (g.method, g.background, [r.reward_scale for r in g.rows]) == ("tpc", "video", [1.0, 1000.0])
+    assert g.rows[0].names == ("tpc_r1_s0", "tpc_r1_s1") and g.rows[0].summary("test") == (90.0, 10.0, 2)
+    assert g.rows[1].summary("train") == (170.0, 0.0, 1)
+    assert g.verdict().startswith("tpc on cartpole_balance, background video (natural clips): lambda4 = 1000 "
+                                  "returns 180.0 (n=1) on the test split, 2.00x the return at lambda4 = 1 (90.0, n=2")
+    text = markdown(groups)
+    assert "| tpc | cartpole_balance | video (natural clips) | 1 | 110.0 +- 10.0 (n=2) | 90.0 +- 10.0 (n=2) |" in text
+    # without a current evaluation record, the card's last evaluation stands in (on its own split only)
+    fallback = weight_groups(folder, {})
+    assert fallback[0].rows[0].summary("test") == (999.0, 0.0, 2) and fallback[0].rows[0].summary("train") is None

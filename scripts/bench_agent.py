@@ -8,6 +8,7 @@
     python scripts/bench_agent.py --methods tpc --precisions auto --compile none observe imagine   # torch.compile
     python scripts/bench_agent.py --methods tpc --precisions auto --shapes 32x32 64x16   # batch shapes
     python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
+    python scripts/bench_agent.py --methods curl dbc --precisions fp32 --shapes 64x4 128x4  # the SAC baselines
 
 Prints the CPU (model, SIMD flags, whether bf16 is native), this machine's measured matmul rate per dtype,
 then per row: seconds per update (world model alone, full update), updates/s, the FLOPs of one update (torch's
@@ -24,8 +25,9 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from tpc_core import checkpoint
 from tpc_core.agent import Agent, frozen
-from tpc_core.config import NEGATIVES, make_config
+from tpc_core.config import MODEL_FREE, NEGATIVES, make_config
 from tpc_core.precision import PRECISIONS, cpu_info, matmul_gflops, resolve, workload
 
 COMPILE = ("none", "observe", "imagine", "both")
@@ -57,7 +59,9 @@ def build(preset: str, method: str, precision: str, device: str, shape: tuple[in
     objective = {} if negatives is None else {"negatives": negatives}
     cfg = make_config(preset, method, train=train, objective=objective)
     torch.manual_seed(0)
-    agent = Agent(cfg, 1)
+    agent = checkpoint.build(cfg, 1)  # a world model, or SAC for the model-free baselines (curl, dbc)
+    if compile != "none" and cfg.objective.name in MODEL_FREE:
+        raise SystemExit(f"--compile {compile} needs a world model; {method} has none")
     if compile in ("observe", "both"):  # the RSSM's filtering loop as one inductor graph (forward and backward)
         agent.wm.rssm.observe = torch.compile(agent.wm.rssm.observe, dynamic=False)
     if compile in ("imagine", "both"):  # the H imagined steps, the actor, reward and value heads and the returns
@@ -70,8 +74,15 @@ def build(preset: str, method: str, precision: str, device: str, shape: tuple[in
 
 
 def time_update(agent: Agent, batch: dict[str, torch.Tensor], repeats: int) -> tuple[float, float]:
-    """Mean seconds of (world-model update, full update) over ``repeats``."""
+    """Mean seconds of (world-model update, full update) over ``repeats`` (the first NaN without a world model)."""
     sync = torch.cuda.synchronize if agent.device.type == "cuda" else (lambda: None)
+    if not hasattr(agent, "wm"):  # SAC (curl, dbc): the whole update only
+        sync()
+        tick = time.perf_counter()
+        for _ in range(repeats):
+            agent.train_step(batch)
+        sync()
+        return float("nan"), (time.perf_counter() - tick) / repeats
     wm = full = 0.0
     for _ in range(repeats):
         sync()
@@ -118,7 +129,7 @@ def auto_verdict(by_precision: dict[str, list[float]], chosen: str) -> str:
 
 def time_acting(preset: str, method: str, steps: int) -> float:
     """Agent steps/s of the mode policy alone (encoder + RSSM step + actor), batch 1."""
-    agent = Agent(make_config(preset, method, train={"device": "cpu"}), 1)
+    agent = checkpoint.build(make_config(preset, method, train={"device": "cpu"}), 1)
     obs = torch.randint(0, 256, (1, 64, 64, 3), dtype=torch.uint8)
     state = None
     with frozen(agent):
@@ -183,7 +194,8 @@ def main() -> None:
         if "auto" in by_precision and len(by_precision) > 1:
             print(auto_verdict(by_precision, resolve("auto", "cpu", workload(cfg))))
         per_episode = cfg.train.updates_per_episode
-        hours = (cfg.train.steps / cfg.env.episode_steps) * per_episode * best / 3600
+        episodes = cfg.train.steps / cfg.env.episode_steps - cfg.train.prefill_episodes
+        hours = episodes * per_episode * best / 3600
         print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
               f"~{hours:.2f} h of updates at the fastest row's speed")
     print(f"auto resolves to {resolve('auto', 'cpu', workload(make_config(args.preset, 'tpc')))} on this CPU "

@@ -10,6 +10,7 @@ returns :func:`tpc_core.results.claims.final_returns` collects (the many-episode
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from app.catalog import AppError, Catalog, CheckpointInfo, world_models_cover_mo
 from app.curves import theory, theory_summary
 from app.figures import _style
 from tpc_core.results import claims as claims_mod
-from tpc_core.results.evaluation import RESULTS, load_results
+from tpc_core.results.evaluation import RESULTS, current, load_results
 
 RANDOM_RETURN = 73.0  # cartpole swingup under random actions (claims.py --random-return)
 LEARNED = (1 + claims_mod.MARGIN) * RANDOM_RETURN
@@ -174,21 +175,38 @@ def returns_figure(bars: Sequence[tuple[str, str, list[tuple[float, int]] | None
     return _style(fig, 400)
 
 
+def evaluated_return(info: CheckpointInfo, results: dict[str, dict]) -> float:
+    """What a checkpoint's policy returns: its final-policy evaluation over many episodes where
+    ``assets/evaluation.json`` holds one for this very file (on the card's evaluation split), else the card's last
+    evaluation; -inf for a world model trained without behaviour (no policy to watch)."""
+    if info.world_model_only:
+        return -math.inf
+    entry = current(results, Path(info.path))
+    if entry is not None:
+        return float(entry["mean"])
+    return -math.inf if info.last_return is None else float(info.last_return)
+
+
 def _pick(infos: Sequence[CheckpointInfo], method: str, background: str | None = None, online: bool | None = None,
-          task: str | None = None) -> CheckpointInfo | None:
-    """The best match: top level before sub-folders, most trained first."""
+          task: str | None = None, results: dict[str, dict] | None = None) -> CheckpointInfo | None:
+    """The checkpoint a step opens, chosen here alone: among those of ``method`` (on ``background``, in the
+    training regime ``online``, of ``task``), the best-evaluated policy (:func:`evaluated_return`; ``results``
+    default: ``assets/evaluation.json``), ties to the top level, then the most trained."""
     hits = [i for i in infos if i.method == method and (background is None or i.background == background)
             and (online is None or i.world_model_only != online) and (task is None or i.task == task)]
-    hits.sort(key=lambda i: ("/" in i.name, -i.env_steps, i.name))
+    results = load_results(RESULTS) if results is None else results
+    hits.sort(key=lambda i: (-evaluated_return(i, results), "/" in i.name, -i.env_steps, i.name))
     return hits[0] if hits else None
 
 
 def _picks(infos: Sequence[CheckpointInfo], methods: Sequence[str], background: str,
            online: bool | None = None) -> list[str]:
-    first = next((p for m in methods if (p := _pick(infos, m, background, online)) is not None), None)
+    results = load_results(RESULTS)
+    first = next((p for m in methods if (p := _pick(infos, m, background, online, results=results)) is not None),
+                 None)
     if first is None:
         return []
-    found = [_pick(infos, m, background, online, first.task) for m in methods]
+    found = [_pick(infos, m, background, online, first.task, results) for m in methods]
     return [p.path for p in found if p is not None][:3]
 
 

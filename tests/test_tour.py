@@ -293,3 +293,24 @@ def test_the_random_background_comparison_keeps_one_training_regime(ctx):
     assert tour._random_trio(tpc_online) == [tpc_online[0].path]
     with pytest.raises(AppError, match="no checkpoint trained under the random background"):
         tour._random_trio([dataclasses.replace(i, background="none") for i in base])
+
+
+def test_a_step_opens_the_best_evaluated_checkpoint_of_its_setting(folder, tmp_path):
+    """The choice lives in one place (tour._pick) and reads the final-policy evaluations: a many-episode
+    evaluation of this very file outranks the cards' last evaluations; a world model trained without behaviour
+    has no policy to watch."""
+    from tpc_core.results.evaluation import checkpoint_hash, key_of
+
+    paths = []
+    for name in ("a", "b", "wm"):
+        paths.append(tmp_path / f"{name}.safetensors")
+        shutil.copy2(folder / "debug_tpc.safetensors", paths[-1])
+    base = next(i for i in Catalog(folder).checkpoints() if i.method == "tpc")
+    a, b, wm = (dataclasses.replace(base, path=str(p), name=p.stem, eval_returns=((100, r),))
+                for p, r in zip(paths, (50.0, 100.0, 900.0), strict=True))
+    wm = dataclasses.replace(wm, world_model_only=True)
+    assert tour._pick([a, b, wm], "tpc", results={}).name == "b"  # the cards' last evaluations
+    results = {key_of(paths[0]): {"sha256": checkpoint_hash(paths[0]), "mean": 300.0}}
+    assert tour._pick([a, b, wm], "tpc", results=results).name == "a"  # a's many-episode evaluation
+    stale = {key_of(paths[0]): {"sha256": "0" * 64, "mean": 300.0}}  # an evaluation of another file
+    assert tour._pick([a, b, wm], "tpc", results=stale).name == "b"

@@ -118,6 +118,8 @@ def test_the_presets_carry_the_published_recipes():
     assert curl.sac.log_std_min == -10.0 and curl.train.batch == 128
     with pytest.raises(ValueError, match="must be sac.frame_stack \\+ 1"):
         make_config("cpu", "curl", train={"seq_len": 32})
+    with pytest.raises(ValueError, match="sac.log_std_min .* must be below sac.log_std_max"):
+        make_config("cpu", "dbc", sac={"log_std_min": 3.0, "log_std_max": 2.0})
 
 
 def test_the_app_lists_a_model_free_checkpoint_as_skipped_with_the_reason(tmp_path):

@@ -451,6 +451,9 @@ def validate(cfg: Config) -> Config:
                          "terms skip the first warmup steps of each sequence")
     if t.batch < 2:
         raise ValueError(f"train.batch must be >= 2 (the other sequences are the negatives), got {t.batch}")
+    if cfg.sac.log_std_min >= cfg.sac.log_std_max:
+        raise ValueError(f"sac.log_std_min ({cfg.sac.log_std_min:g}) must be below sac.log_std_max "
+                         f"({cfg.sac.log_std_max:g})")
     if o.name in MODEL_FREE and t.seq_len != cfg.sac.frame_stack + 1:
         raise ValueError(f"train.seq_len ({t.seq_len}) must be sac.frame_stack + 1 ({cfg.sac.frame_stack + 1}) "
                          f"for {o.name}: a replay window is the stacked frames and the next one")

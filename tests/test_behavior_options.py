@@ -201,7 +201,7 @@ def test_layernorm_gru_keeps_its_state_at_first_and_the_options_keep_the_default
     out = cell(x, h)
     assert out.shape == (5, 6) and torch.all(out.abs() <= torch.maximum(h.abs(), torch.ones(())) + 1e-6)
     # update bias -1: at the start the new state stays nearer the old one than the candidate
-    assert float((out - h).abs().mean()) < float(h.abs().mean())
+    assert float((out - h).abs().mean().detach()) < float(h.abs().mean())
     plain = set(Agent(make_config("debug", "tpc"), 1, device="cpu").state_dict())
     ln = set(Agent(make_config("debug", "tpc", model={"norm_act": "ln_silu", "gru": "ln_gru"}), 1,
                    device="cpu").state_dict())

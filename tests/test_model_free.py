@@ -119,7 +119,7 @@ def test_the_presets_carry_the_published_recipes():
     with pytest.raises(ValueError, match="must be sac.frame_stack \\+ 1"):
         make_config("cpu", "curl", train={"seq_len": 32})
     with pytest.raises(ValueError, match="sac.log_std_min .* must be below sac.log_std_max"):
-        make_config("cpu", "dbc", sac={"log_std_min": 3.0, "log_std_max": 2.0})
+        make_config("cpu", "dbc", sac={"log_std_min": -1.0, "log_std_max": -2.0})
 
 
 def test_the_app_lists_a_model_free_checkpoint_as_skipped_with_the_reason(tmp_path):

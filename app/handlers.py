@@ -12,7 +12,7 @@ import tempfile
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -151,7 +151,7 @@ def banner(ctx: AppContext) -> tuple[str, Any]:
 
 #: What :func:`refresh` returns, in order (the page wires its components in this order).
 REFRESHED = ("rollout-checkpoint", "imagine-checkpoint", "latents-checkpoints", "probes-checkpoints", "reward-scale",
-             "banner", "train-debug", "curves-checkpoints")
+             "banner", "train-debug", "curves-checkpoints", "row-checkpoints")
 
 
 def refresh(ctx: AppContext) -> tuple:
@@ -163,7 +163,7 @@ def refresh(ctx: AppContext) -> tuple:
     probes = gr.update(choices=opts, value=default_trio(infos, background=PROBE_BACKGROUND))
     scales = reward_scales(ctx)
     return (single, multi, multi, probes, gr.update(choices=scales, value=scales[0] if scales else None),
-            *banner(ctx), gr.update(choices=opts, value=default_curves(infos)))
+            *banner(ctx), gr.update(choices=opts, value=default_curves(infos)), multi)
 
 
 # ---------------------------------------------------------------------------------------- 1. rollout
@@ -201,6 +201,67 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
         yield (video.upscale(episode.obs[-1]),
                f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
                f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", str(out))
+    except AppError as e:
+        yield gr.skip(), warn(str(e)), gr.skip()
+    except Exception as e:  # noqa: BLE001
+        traceback.print_exc(file=sys.stderr)
+        yield gr.skip(), warn(f"internal error ({type(e).__name__}: {e}); see the server log"), gr.skip()
+
+
+MAX_ROW = 3  # checkpoints acting side by side
+
+
+def side_by_side(frames: Sequence[np.ndarray], gap: int = 4) -> np.ndarray:
+    """Frames ``(H, W, 3)`` of one step, one per checkpoint, next to each other with a white gap."""
+    h = frames[0].shape[0]
+    parts: list[np.ndarray] = []
+    for k, f in enumerate(frames):
+        if k:
+            parts.append(np.full((h, gap, 3), 255, np.uint8))
+        parts.append(np.asarray(f))
+    return np.concatenate(parts, axis=1)
+
+
+def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: Any, steps: Any, fps: Any
+                ) -> Iterator[tuple[Any, str, Any]]:
+    """Up to :data:`MAX_ROW` checkpoints of one task acting on the same seed, background and clip, each in its own
+    environment (so each one's episode is the one a single run of it gives): their frames side by side as they
+    stream, with each one's running return, then one H.264 video of the row."""
+    try:
+        infos = ctx.catalog.infos(paths, 1, MAX_ROW)
+        tasks = sorted({i.task for i in infos})
+        if len(tasks) > 1:
+            raise AppError(f"side by side, the checkpoints must share one task; these are of {', '.join(tasks)}")
+        fps = check_int(fps, 1, MAX_FPS, "fps")
+        n = _steps(ctx, infos[0].path, steps)
+        streams = [ctx.session.stream_rollout(i.path, background, split, seed, n) for i in infos]
+        names = [i.name for i in infos]
+        frames: list[np.ndarray] = []
+        episodes: list[Any] = [None] * len(infos)
+        tick, last_yield = time.time(), 0.0
+        try:
+            for items in zip(*streams, strict=True):
+                if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
+                    episodes = list(items)
+                    break
+                frames.append(side_by_side([item.obs for item in items]))
+                wait = last_yield + 1.0 / fps - time.time()
+                if wait > 0:
+                    time.sleep(wait)
+                last_yield = time.time()
+                totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
+                yield video.upscale(frames[-1]), f"step {items[0].t}/{n} · reward so far: {totals}", None
+        finally:
+            for stream in streams:
+                stream.close()
+        elapsed = time.time() - tick
+        row = np.stack([side_by_side(list(obs)) for obs in zip(*(e.obs for e in episodes), strict=True)])
+        out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
+        video.write_mp4(row, out, fps=fps)
+        _prune(ctx.video_dir)
+        returns = " · ".join(f"{name} **{e.ret:.1f}**" for name, e in zip(names, episodes, strict=True))
+        yield (video.upscale(row[-1]), f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
+               f"rows in {elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} rows/s)", str(out))
     except AppError as e:
         yield gr.skip(), warn(str(e)), gr.skip()
     except Exception as e:  # noqa: BLE001

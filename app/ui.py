@@ -98,6 +98,20 @@ def build(ctx: AppContext) -> gr.Blocks:
                                        elem_id="rollout-frame")
                     r_video = gr.Video(label="whole episode (H.264)", format="mp4", height=300, autoplay=True,
                                        loop=True, interactive=False, elem_id="rollout-video")
+                gr.Markdown("### Side by side\nUp to 3 checkpoints of one task act on the same seed, background "
+                            "and clip (the settings above), each as a single run of it would: e.g. TPC and Dreamer "
+                            "under a natural video.")
+                with gr.Row():
+                    r_row = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=h.MAX_ROW,
+                                        allow_custom_value=True, label="checkpoints (1 to 3, one task)", scale=3,
+                                        elem_id="row-checkpoints")
+                    r_row_run = gr.Button("Run them side by side", elem_id="row-run")
+                r_row_status = gr.Markdown(elem_id="row-status")
+                with gr.Row():
+                    r_row_frame = gr.Image(label="live, side by side", format="png", height=300,
+                                           interactive=False, elem_id="row-frame")
+                    r_row_video = gr.Video(label="the row (H.264)", format="mp4", height=300, autoplay=True,
+                                           loop=True, interactive=False, elem_id="row-video")
             with gr.Tab("Imagined vs real", id="imagine", elem_id="tab-imagine"):
                 i_ckpt = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
                                      label="checkpoints (up to 3, one task; the first one's policy acts)",
@@ -170,7 +184,7 @@ def build(ctx: AppContext) -> gr.Blocks:
                 c_theory_status = gr.Markdown(elem_id="theory-status")
                 c_theory = gr.Plot(elem_id="theory-plot")
 
-        lists = [r_ckpt, i_ckpt, l_ckpts, p_ckpts, w_scale, banner, train_debug, c_ckpts]  # h.REFRESHED's order
+        lists = [r_ckpt, i_ckpt, l_ckpts, p_ckpts, w_scale, banner, train_debug, c_ckpts, r_row]  # h.REFRESHED's
         # ------------------------------------------------------------------ events
         def on_load(st: dict, request: gr.Request) -> tuple[dict, str]:
             st = dict(st or {})
@@ -184,6 +198,11 @@ def build(ctx: AppContext) -> gr.Blocks:
         def rollout(checkpoint, background, split, seed, steps, fps):
             yield from h.rollout(ctx, checkpoint, background, split, seed, steps, fps)
 
+        def rollout_row(checkpoints, background, split, seed, steps, fps):
+            yield from h.rollout_row(ctx, checkpoints, background, split, seed, steps, fps)
+
+        r_row_run.click(rollout_row, [r_row, *r_common, r_fps], [r_row_frame, r_row_status, r_row_video],
+                        api_name="rollout_row", **STREAMS)
         r_run.click(rollout, [r_ckpt, *r_common, r_fps], [r_frame, r_status, r_video], api_name="rollout",
                     **STREAMS)
 

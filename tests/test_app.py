@@ -19,6 +19,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from app import handlers as h
+from app import video
 from app.catalog import AppError, Catalog, check_int
 from app.handlers import AppContext
 from app.jobs import TrainJobs
@@ -160,6 +161,58 @@ def test_rollout_streams_frames_then_a_browser_video(ctx):
     assert status.startswith("return **") and "frames/s" in status
     data = Path(vid).read_bytes()
     assert data[4:8] == b"ftyp" and b"avc1" in data[:4096], "H.264 MP4 with the index up front (+faststart)"
+
+
+def test_side_by_side_rollout_streams_one_frame_per_checkpoint_per_step_as_single_runs_do(ctx, ckpt_dir, tmp_path):
+    paths = [path_of(ctx, "tpc"), path_of(ctx, "dreamer")]
+    outs = quiet(lambda: list(h.rollout_row(ctx, paths, "video", "test", 4, 0, 60)))
+    assert len(outs) == 22  # reset frame + 20 steps, then the summary with the row's video
+    size = video.UPSCALE
+    for frame, status, vid in outs[:-1]:
+        assert frame.shape == (64 * size, (2 * 64 + 4) * size, 3) and vid is None  # two frames and a gap
+        assert status.startswith("step ") and status.count("**") == 4  # each one's running return
+    frame, status, vid = outs[-1]
+    assert status.startswith("returns over 20 steps:") and "rows/s" in status
+    assert Path(vid).read_bytes()[4:8] == b"ftyp"
+    # the same seed gives each checkpoint the episode a single run of it gives (a fresh session: no cache)
+    fresh = make_ctx(ckpt_dir, tmp_path / "runs")
+    for k, path in enumerate(paths):
+        single = [f for f, _, v in quiet(lambda p=path: list(h.rollout(fresh, p, "video", "test", 4, 0, 60)))][:-1]
+        for step, (row, alone) in enumerate(zip(outs[:-1], single, strict=True)):
+            half = row[0][:, k * (64 + 4) * size:(k * (64 + 4) + 64) * size]
+            assert np.array_equal(half, alone), (path, step)
+
+
+@pytest.mark.parametrize("pick, message", [
+    ((), "choose between 1 and 3 checkpoints"),
+    (("tpc", "spc", "dreamer", "tpc"), "choose between 1 and 3 checkpoints"),
+    (("tpc", "tpc"), "chosen more than once"),
+    (("tpc", "/etc/passwd"), "unknown checkpoint"),
+])
+def test_side_by_side_rejects_bad_selections(ctx, pick, message):
+    paths = [path_of(ctx, m) if m in METHODS else m for m in pick]
+    outs = quiet(lambda: list(h.rollout_row(ctx, paths, "none", "train", 0, 5, 30)))
+    assert len(outs) == 1 and outs[0][1].startswith("⚠️") and message in outs[0][1], outs[0][1]
+
+
+def test_side_by_side_needs_one_task(ctx, tmp_path):
+    import dataclasses
+
+    tpc = ctx.catalog.info(path_of(ctx, "tpc"))
+    other = dataclasses.replace(ctx.catalog.info(path_of(ctx, "dreamer")), task="cheetah_run")
+    catalog = ctx.catalog
+
+    class TwoTasks:  # the catalog's own checks, with one entry claiming another task
+        def infos(self, paths, lo, hi):
+            catalog.infos(paths, lo, hi)
+            return [tpc, other]
+
+        def __getattr__(self, name):
+            return getattr(catalog, name)
+
+    fake = AppContext(TwoTasks(), ctx.session, ctx.jobs, viewer=None)
+    outs = quiet(lambda: list(h.rollout_row(fake, [tpc.path, other.path], "none", "train", 0, 5, 30)))
+    assert "must share one task; these are of cartpole_balance, cheetah_run" in outs[0][1]
 
 
 @pytest.mark.parametrize("args, message", [

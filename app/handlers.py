@@ -434,8 +434,19 @@ def learning_curves(ctx: AppContext, paths: Any) -> tuple[Any, str]:
 
 @friendly(2)
 def theory(ctx: AppContext, paths: Any) -> tuple[Any, str]:
-    """The TPC family's InfoNCE terms over training against their log K bounds."""
-    return curves.theory(ctx.catalog, as_list(paths))
+    """The TPC family's InfoNCE terms over training against their log K bounds. Where none of the selected
+    checkpoints recorded them (Dreamer has no such term; older cards no history), the figure shows the listed
+    TPC-family checkpoints that did (:func:`tour.theory_paths`) and says so, so the view is never empty while
+    the listing can draw it."""
+    fig, status = curves.theory(ctx.catalog, as_list(paths))
+    if not status.startswith("Nothing to draw"):
+        return fig, status
+    others = [p for p in tour.theory_paths(ctx.catalog.checkpoints(), ctx.catalog) if p not in as_list(paths)]
+    if not others:
+        return fig, status
+    fig, drawn = curves.theory(ctx.catalog, others)
+    names = ", ".join(ctx.catalog.info(p).name for p in others)
+    return fig, f"{status}\n\nShown instead, the listed checkpoints that recorded them ({names}): {drawn}"
 
 
 def default_curves(infos: list[CheckpointInfo]) -> list[str]:

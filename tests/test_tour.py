@@ -151,8 +151,11 @@ def test_theory_draws_each_term_against_log_k(ctx, folder):
         assert list(traces[trace].x) == pytest.approx([s / 1000 for s, _ in kept]), trace
         assert list(traces[trace].y) == pytest.approx([v for _, v in kept]), trace
     assert "Left out (no InfoNCE history): debug_dreamer" in status and "of its bound log K" in status
-    _, status = quiet(h.theory, ctx, [path(ctx, "debug_dreamer")])
+    fig, status = quiet(h.theory, ctx, [path(ctx, "debug_dreamer")])
     assert status.startswith("Nothing to draw") and "no InfoNCE term" in status
+    # never an empty view while the listing can draw it: the TPC-family checkpoints that recorded the terms
+    assert "Shown instead, the listed checkpoints that recorded them (" in status and "debug_tpc" in status
+    assert any(t.name == "debug_tpc tpc" for t in fig.data)
     old = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_old.safetensors", history=None)
     try:
         _, status = quiet(h.theory, ctx, [path(ctx, "other/debug_tpc_old")])
@@ -258,7 +261,7 @@ def test_curves_theory_and_tour_through_gradio_client(server):
     plot, status = client.predict([tpc], api_name="/theory")
     assert plot["type"] == "plotly" and "of its bound log K" in status
     _, status = client.predict([dreamer], api_name="/theory")
-    assert status.startswith("Nothing to draw") and "no InfoNCE term" in status
+    assert status.startswith("Nothing to draw") and "no InfoNCE term" in status and "Shown instead" in status
     _, status = client.predict(["/etc/passwd"], api_name="/theory")
     assert "unknown checkpoint" in status
     plot, image, caption, verdict, status = client.predict("a", api_name="/tour_step")

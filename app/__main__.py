@@ -53,9 +53,11 @@ QUEUE_SIZE = 64  # requests waiting at once, all visitors together; more are ref
 
 
 def launch(demo: Any, ctx: Any, host: str, port: int) -> None:
+    from app.ui import PAGE_CSS
+
     # the page uploads nothing: Gradio's upload route stays, capped to a size no real request needs
     demo.queue(default_concurrency_limit=4, max_size=QUEUE_SIZE).launch(
-        server_name=host, server_port=port, prevent_thread_lock=True, quiet=True, ssr_mode=False,
+        server_name=host, server_port=port, prevent_thread_lock=True, quiet=True, ssr_mode=False, css=PAGE_CSS,
         allowed_paths=[str(ctx.video_dir)], footer_links=[], mcp_server=False, pwa=False, max_file_size="1kb")
 
 

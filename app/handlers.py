@@ -193,12 +193,14 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
             if wait > 0:
                 time.sleep(wait)
             last_yield = time.time()
-            yield video.upscale(item.obs), f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
+            # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); a 256x256 PNG took ~45% of a
+            # frame's time to encode (scripts/bench_stream.py)
+            yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
         elapsed = time.time() - tick
         out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
         video.write_mp4(episode.obs, out, fps=fps)
         _prune(ctx.video_dir)
-        yield (video.upscale(episode.obs[-1]),
+        yield (episode.obs[-1],
                f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
                f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", str(out))
     except AppError as e:
@@ -250,7 +252,7 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
                     time.sleep(wait)
                 last_yield = time.time()
                 totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
-                yield video.upscale(frames[-1]), f"step {items[0].t}/{n} · reward so far: {totals}", None
+                yield frames[-1], f"step {items[0].t}/{n} · reward so far: {totals}", None
         finally:
             for stream in streams:
                 stream.close()
@@ -260,7 +262,7 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
         video.write_mp4(row, out, fps=fps)
         _prune(ctx.video_dir)
         returns = " · ".join(f"{name} **{e.ret:.1f}**" for name, e in zip(names, episodes, strict=True))
-        yield (video.upscale(row[-1]), f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
+        yield (row[-1], f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
                f"rows in {elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} rows/s)", str(out))
     except AppError as e:
         yield gr.skip(), warn(str(e)), gr.skip()

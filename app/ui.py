@@ -31,6 +31,8 @@ PROGRESS = gr.Progress()  # gradio fills in a per-request tracker for handlers d
 # two slots between them, and live rollouts (which stream for as long as the episode lasts) two of their own.
 HEAVY = {"concurrency_id": "analysis", "concurrency_limit": 2}
 STREAMS = {"concurrency_id": "rollout", "concurrency_limit": 2}
+#: The live frames arrive at their 64x64 size and are scaled up in the browser, crisp (scripts/bench_stream.py).
+PAGE_CSS = "#rollout-frame img, #row-frame img { image-rendering: pixelated; }"
 _HOST = re.compile(r"^[A-Za-z0-9.\-]+$")
 
 

@@ -19,7 +19,6 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from app import handlers as h
-from app import video
 from app.catalog import AppError, Catalog, check_int
 from app.handlers import AppContext
 from app.jobs import TrainJobs
@@ -155,7 +154,7 @@ def test_rollout_streams_frames_then_a_browser_video(ctx):
     outs = quiet(lambda: list(h.rollout(ctx, path_of(ctx, "tpc"), "video", "test", 3, 0, 60)))
     assert len(outs) == 22  # reset frame + 20 steps, then the summary
     for frame, status, vid in outs[:-1]:
-        assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8 and vid is None
+        assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8 and vid is None  # the page scales it up
         assert status.startswith("step ") and "reward so far" in status
     frame, status, vid = outs[-1]
     assert status.startswith("return **") and "frames/s" in status
@@ -167,7 +166,7 @@ def test_side_by_side_rollout_streams_one_frame_per_checkpoint_per_step_as_singl
     paths = [path_of(ctx, "tpc"), path_of(ctx, "dreamer")]
     outs = quiet(lambda: list(h.rollout_row(ctx, paths, "video", "test", 4, 0, 60)))
     assert len(outs) == 22  # reset frame + 20 steps, then the summary with the row's video
-    size = video.UPSCALE
+    size = 1  # frames at their own size: the page scales them up
     for frame, status, vid in outs[:-1]:
         assert frame.shape == (64 * size, (2 * 64 + 4) * size, 3) and vid is None  # two frames and a gap
         assert status.startswith("step ") and status.count("**") == 4  # each one's running return

@@ -68,6 +68,9 @@ def test_page_rollout_background_switch_and_viser(app_server):
             page.wait_for_function("() => document.querySelector('#rollout-status')?.innerText.includes('return')",
                                    timeout=60_000)
             assert page.evaluate("window.frameSrcs.size") >= 5, "frames did not stream while the agent acted"
+            # the 64x64 frames are scaled up by the page, crisp
+            assert page.evaluate("getComputedStyle(document.querySelector('#rollout-frame img')).imageRendering"
+                                 ) == "pixelated"
             page.wait_for_function("""() => { const v = document.querySelector('#rollout-video video');
                 return v && v.readyState >= 1 && v.duration > 0 && !v.error; }""", timeout=30_000)
 

@@ -126,13 +126,20 @@ def load_saved_probe(checkpoint: str | Path, background: str, agent: Any) -> Fea
     named = meta.get("checkpoint")
     if isinstance(named, str) and Path(named).stem != Path(checkpoint).stem:
         return None  # fitted for another checkpoint (a copied or renamed file): fit anew instead
-    rssm = agent.wm.rssm
     settings = meta.get("settings")
     kind = settings.get("feature", "feat") if isinstance(settings, dict) else "feat"
-    dims = {"feat": rssm.feat_dim, "code": rssm.code_dim, "deter": rssm.deter_dim}
+    dims = latent_dims(agent)
     policy = meta.get("policy")
-    return (FeatureProbe(probe, kind, rssm.code_dim, policy if isinstance(policy, str) else None)
+    return (FeatureProbe(probe, kind, dims["code"], policy if isinstance(policy, str) else None)
             if dims.get(kind) == probe.feat_dim else None)
+
+
+def latent_dims(agent: Any) -> dict[str, int]:
+    """Sizes of the latent's parts: ``feat`` = [code, deter]; a model-free agent's features are all code."""
+    if not hasattr(agent, "wm"):
+        return {"feat": agent.cfg.sac.feature_dim, "code": agent.cfg.sac.feature_dim, "deter": 0}
+    rssm = agent.wm.rssm
+    return {"feat": rssm.feat_dim, "code": rssm.code_dim, "deter": rssm.deter_dim}
 
 
 def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray],
@@ -156,7 +163,7 @@ def fit_probe(agent: Any, obs: Sequence[np.ndarray], action: Sequence[np.ndarray
     with torch.random.fork_rng():
         probe, _ = fit(feats, frames, settings, default_depth=agent.cfg.model.depth,
                        default_precision=agent.precision.name, masks=flat_masks)
-    return FeatureProbe(probe, "feat", agent.wm.rssm.code_dim)
+    return FeatureProbe(probe, "feat", latent_dims(agent)["code"])
 
 
 def imagine(agent: Any, probe: Any, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, start: int,

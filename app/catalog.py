@@ -136,7 +136,6 @@ class Catalog:
         """Readable checkpoints and one message per file skipped, with the reason (each file checked whole,
         metadata and every tensor, once per mtime and size: :func:`tpc_core.checkpoint.verify`)."""
         from tpc_core.checkpoint import CheckpointError, verify
-        from tpc_core.config import MODEL_FREE
 
         infos: list[CheckpointInfo] = []
         problems: list[str] = []
@@ -149,9 +148,7 @@ class Catalog:
             entry = self._cards.get(key)
             if entry is None:
                 try:
-                    card = verify(path)
-                    entry = (f"{name}: a model-free {card.method.upper()} agent (no world model); the app's views "
-                             "do not show these yet" if card.method in MODEL_FREE else info_from_card(path, card, name))
+                    entry = info_from_card(path, verify(path), name)
                 except CheckpointError as e:
                     entry = f"{name}: {e}".replace(str(path) + ": ", "")
                 except (KeyError, ValueError, TypeError) as e:

@@ -24,6 +24,7 @@ import numpy as np
 
 from app import analysis_api as api
 from app.catalog import AppError, Catalog, CheckpointInfo, as_list, check_choice, check_int
+from tpc_core.config import MODEL_FREE
 
 MAX_STEPS = 500  # agent steps of one rollout (a whole cartpole episode at action repeat 2)
 MAX_HORIZON = 50
@@ -301,6 +302,11 @@ class Session:
         driver, background, split, seed, steps = self.check_rollout_args(infos[0].path, background, split, seed,
                                                                           steps)
         _same_task(infos)
+        model_free = [i.name for i in infos if i.method in MODEL_FREE]
+        if model_free:
+            raise AppError(f"{', '.join(model_free)}: a model-free agent (CURL, DBC) learns no dynamics, so it has "
+                           "nothing to imagine with: its policy acts on the encoder's features of the frames it "
+                           "sees. The Latents and Probes tabs show what those features keep")
         if steps + 1 - OBSERVE < 1:
             raise AppError(f"the episode needs at least {OBSERVE} steps: {OBSERVE} frames to observe, then at least "
                            f"one to imagine (got {steps})")

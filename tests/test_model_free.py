@@ -122,12 +122,47 @@ def test_the_presets_carry_the_published_recipes():
         make_config("cpu", "dbc", sac={"log_std_min": -1.0, "log_std_max": -2.0})
 
 
-def test_the_app_lists_a_model_free_checkpoint_as_skipped_with_the_reason(tmp_path):
+def test_the_app_shows_a_model_free_agent_acting_its_features_and_says_why_it_cannot_imagine(tmp_path):
+    """The encoder's features are the latent of Latents and Probes; Imagined vs real says why there is none."""
+    import warnings
+
+    import numpy as np
+
+    from app import analysis_api as api
+    from app import handlers as h
     from app.catalog import Catalog
+    from app.handlers import AppContext
+    from app.jobs import TrainJobs
+    from app.session import Session
 
     torch.manual_seed(0)
-    agent = sac.SACAgent(make_config("debug", "dbc"), 1, device="cpu")
-    checkpoint.save(tmp_path / "ck" / "dbc_debug.safetensors", agent, {"method": "dbc"}, optimizer=False, half=True)
-    infos, problems = Catalog(tmp_path / "ck", tmp_path / "runs").scan()
-    assert infos == [] and len(problems) == 1
-    assert problems[0].startswith("dbc_debug: a model-free DBC agent (no world model)")
+    torch.set_num_threads(1)
+    folder = tmp_path / "ck"
+    for method in MODEL_FREE:
+        agent = sac.SACAgent(make_config("debug", method), 1, device="cpu")
+        checkpoint.save(folder / f"{method}_debug.safetensors", agent, {"method": method}, optimizer=False,
+                        half=True)
+    catalog = Catalog(folder, tmp_path / "runs")
+    infos, problems = catalog.scan()
+    assert sorted(i.method for i in infos) == sorted(MODEL_FREE) and problems == []
+    ctx = AppContext(catalog, Session(catalog), TrainJobs(tmp_path / "runs", catalog), viewer=None)
+    paths = sorted(i.path for i in infos)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        outs = list(h.rollout(ctx, paths[0], "none", "train", 0, 4, 30))
+        assert outs[-1][1].startswith("return **")
+        study = ctx.session.latents(paths, "motion", "train", 0, 4)
+        assert [m.method for m in study.methods] == ["curl", "dbc"]
+        ep = ctx.session.episode(paths[0], "none", "train", 0, 4)
+        lat = api.features(catalog.agent(paths[0]), ep.obs, ep.action)
+        assert lat.code.shape == (5, 8) and lat.deter.shape == (5, 0) and np.array_equal(lat.feat(), lat.code)
+        # the same features as acting computes, step by step
+        state, acted = None, []
+        for obs in ep.obs:
+            _, state, feat = catalog.agent(paths[0]).act(torch.as_tensor(obs[None]), state)
+            acted.append(feat[0].numpy())
+        np.testing.assert_allclose(lat.code, np.stack(acted), rtol=1e-5, atol=1e-5)
+        probes = ctx.session.probes(paths, "none", 0, 4)
+        assert [r.method for r in probes.rows] == ["curl", "dbc"]
+        status = h.imagine(ctx, paths, "none", "train", 0, 8, 0, 3)[-1]
+    assert "model-free agent (CURL, DBC) learns no dynamics" in status

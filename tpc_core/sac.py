@@ -299,6 +299,19 @@ class SACAgent(nn.Module):
         z_dist = F.smooth_l1_loss(h, h[perm], reduction="none")
         return {"bisim": 0.5 * (z_dist - target).pow(2).mean(), "transition": transition, "reward": reward_loss}
 
+    @torch.no_grad()
+    def features(self, frames: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+        """The encoder's features ``(N, T, F)`` of episodes ``(N, T, H, W, 3)`` uint8, each step seeing its
+        last ``frame_stack`` frames as :meth:`act` does (the first frame repeated at the start): the latent
+        of the model-free agents in the analysis views."""
+        k = self.cfg.sac.frame_stack
+        frames = frames.to(self.device)
+        padded = torch.cat([frames[:, :1].expand(-1, k - 1, *frames.shape[2:]), frames], 1)
+        windows = padded.unfold(1, k, 1).permute(0, 1, 5, 2, 3, 4)  # (N, T, K, H, W, 3)
+        flat = windows.reshape(-1, *windows.shape[2:])
+        out = torch.cat([self.encoder(stack(flat[i:i + chunk])) for i in range(0, len(flat), chunk)])
+        return out.reshape(*frames.shape[:2], -1)
+
     # ------------------------------------------------------------------------------------ acting
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: torch.Tensor | None = None, explore: bool = False

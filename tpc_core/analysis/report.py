@@ -292,6 +292,9 @@ def analyze_checkpoint(checkpoint: str | os.PathLike, settings: AnalysisSettings
         tick = now
 
     agent = agent if agent is not None else load_agent(path)
+    if not hasattr(agent, "wm"):
+        raise ValueError(f"{path}: a model-free agent ({agent.cfg.method}) has no world model to imagine with, and "
+                         "this analysis runs open loops; the app's Latents and Probes tabs show its encoder features")
     card = getattr(agent, "card", None)
     s = settings
     steps = agent.cfg.env.episode_steps // agent.cfg.env.action_repeat + 1  # frames per episode

@@ -174,8 +174,19 @@ def filter_frames(agent: Agent, frames: np.ndarray, actions: np.ndarray) -> Late
         frames, actions = frames[None], actions[None]
     if frames.ndim != 5 or frames.dtype != np.uint8:
         raise ValueError(f"frames must be uint8 (N, T, H, W, 3), got {frames.dtype} {frames.shape}")
+    if not hasattr(agent, "wm"):  # the model-free baselines (tpc_core.sac): the encoder's features, no RSSM
+        return model_free_latents(agent, frames)
     embed, inputs = obs_inputs(agent, frames)
     return filter_inputs(agent, inputs, actions, embed)
+
+
+def model_free_latents(agent: torch.nn.Module, frames: np.ndarray) -> Latents:
+    """:class:`Latents` of a model-free agent (CURL, DBC): its encoder's features of the stacked frames are the
+    code and the features; there is no recurrent state (``deter`` has no dimensions) and no prior (the prior
+    fields repeat the code, with zero std), so nothing can be imagined from them."""
+    feat = agent.features(torch.as_tensor(np.ascontiguousarray(frames))).cpu().numpy().astype(np.float32)
+    empty = np.zeros((*feat.shape[:2], 0), np.float32)
+    return Latents(empty, feat, feat, feat, np.zeros_like(feat), feat)
 
 
 def posterior_inputs(agent: Agent, latents: Latents) -> np.ndarray:

@@ -173,41 +173,59 @@ def _steps(ctx: AppContext, path: str, steps: Any) -> int:
     return steps or ctx.session.episode_steps(path)
 
 
+def _streaming(fn: Callable[..., Iterator[tuple[Any, str, Any]]]) -> Callable[..., Iterator[tuple[Any, str, Any]]]:
+    """A streaming handler whose errors end the stream with one (skip, warning, skip) update: the visitor's
+    mistakes as they are, anything else as an internal error (the traceback to the server log)."""
+
+    @functools.wraps(fn)
+    def run(*args: Any) -> Iterator[tuple[Any, str, Any]]:
+        try:
+            yield from fn(*args)
+        except AppError as e:
+            yield gr.skip(), warn(str(e)), gr.skip()
+        except Exception as e:  # noqa: BLE001
+            traceback.print_exc(file=sys.stderr)
+            yield gr.skip(), warn(f"internal error ({type(e).__name__}: {e}); see the server log"), gr.skip()
+
+    return run
+
+
+def _episode_video(ctx: AppContext, frames: np.ndarray, fps: int) -> str:
+    """An H.264 video of ``frames`` in the app's video folder (the oldest pruned)."""
+    out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
+    video.write_mp4(frames, out, fps=fps)
+    _prune(ctx.video_dir)
+    return str(out)
+
+
+@_streaming
 def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, steps: Any, fps: Any
             ) -> Iterator[tuple[Any, str, Any]]:
     """Stream frames (image, status, None) while the policy acts, then (last frame, summary, video)."""
-    try:
-        ctx.catalog.info(path)
-        fps = check_int(fps, 1, MAX_FPS, "fps")
-        n = _steps(ctx, path, steps)
-        frames: list[np.ndarray] = []
-        tick = time.time()
-        last_yield = 0.0
-        episode = None
-        for item in ctx.session.stream_rollout(path, background, split, seed, n):
-            if not hasattr(item, "t"):
-                episode = item
-                break
-            frames.append(item.obs)
-            wait = last_yield + 1.0 / fps - time.time()
-            if wait > 0:
-                time.sleep(wait)
-            last_yield = time.time()
-            # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); a 256x256 PNG took ~45% of a
-            # frame's time to encode (scripts/bench_stream.py)
-            yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
-        elapsed = time.time() - tick
-        out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
-        video.write_mp4(episode.obs, out, fps=fps)
-        _prune(ctx.video_dir)
-        yield (episode.obs[-1],
-               f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
-               f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", str(out))
-    except AppError as e:
-        yield gr.skip(), warn(str(e)), gr.skip()
-    except Exception as e:  # noqa: BLE001
-        traceback.print_exc(file=sys.stderr)
-        yield gr.skip(), warn(f"internal error ({type(e).__name__}: {e}); see the server log"), gr.skip()
+    ctx.catalog.info(path)
+    fps = check_int(fps, 1, MAX_FPS, "fps")
+    n = _steps(ctx, path, steps)
+    frames: list[np.ndarray] = []
+    tick = time.time()
+    last_yield = 0.0
+    episode = None
+    for item in ctx.session.stream_rollout(path, background, split, seed, n):
+        if not hasattr(item, "t"):
+            episode = item
+            break
+        frames.append(item.obs)
+        wait = last_yield + 1.0 / fps - time.time()
+        if wait > 0:
+            time.sleep(wait)
+        last_yield = time.time()
+        # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); the upscaled 256x256 PNG cost
+        # about twice as much to encode (scripts/bench_stream.py)
+        yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
+    elapsed = time.time() - tick
+    out = _episode_video(ctx, episode.obs, fps)
+    yield (episode.obs[-1],
+           f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
+           f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", out)
 
 
 MAX_ROW = 3  # checkpoints acting side by side
@@ -224,51 +242,44 @@ def side_by_side(frames: Sequence[np.ndarray], gap: int = 4) -> np.ndarray:
     return np.concatenate(parts, axis=1)
 
 
+@_streaming
 def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: Any, steps: Any, fps: Any
                 ) -> Iterator[tuple[Any, str, Any]]:
     """Up to :data:`MAX_ROW` checkpoints of one task acting on the same seed, background and clip, each in its own
     environment (so each one's episode is the one a single run of it gives): their frames side by side as they
     stream, with each one's running return, then one H.264 video of the row."""
+    infos = ctx.catalog.infos(paths, 1, MAX_ROW)
+    tasks = sorted({i.task for i in infos})
+    if len(tasks) > 1:
+        raise AppError(f"side by side, the checkpoints must share one task; these are of {', '.join(tasks)}")
+    fps = check_int(fps, 1, MAX_FPS, "fps")
+    n = _steps(ctx, infos[0].path, steps)
+    streams = [ctx.session.stream_rollout(i.path, background, split, seed, n) for i in infos]
+    names = [i.name for i in infos]
+    frames: list[np.ndarray] = []
+    episodes: list[Any] = [None] * len(infos)
+    tick, last_yield = time.time(), 0.0
     try:
-        infos = ctx.catalog.infos(paths, 1, MAX_ROW)
-        tasks = sorted({i.task for i in infos})
-        if len(tasks) > 1:
-            raise AppError(f"side by side, the checkpoints must share one task; these are of {', '.join(tasks)}")
-        fps = check_int(fps, 1, MAX_FPS, "fps")
-        n = _steps(ctx, infos[0].path, steps)
-        streams = [ctx.session.stream_rollout(i.path, background, split, seed, n) for i in infos]
-        names = [i.name for i in infos]
-        frames: list[np.ndarray] = []
-        episodes: list[Any] = [None] * len(infos)
-        tick, last_yield = time.time(), 0.0
-        try:
-            for items in zip(*streams, strict=True):
-                if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
-                    episodes = list(items)
-                    break
-                frames.append(side_by_side([item.obs for item in items]))
-                wait = last_yield + 1.0 / fps - time.time()
-                if wait > 0:
-                    time.sleep(wait)
-                last_yield = time.time()
-                totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
-                yield frames[-1], f"step {items[0].t}/{n} · reward so far: {totals}", None
-        finally:
-            for stream in streams:
-                stream.close()
-        elapsed = time.time() - tick
-        row = np.stack([side_by_side(list(obs)) for obs in zip(*(e.obs for e in episodes), strict=True)])
-        out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
-        video.write_mp4(row, out, fps=fps)
-        _prune(ctx.video_dir)
-        returns = " · ".join(f"{name} **{e.ret:.1f}**" for name, e in zip(names, episodes, strict=True))
-        yield (row[-1], f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
-               f"rows in {elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} rows/s)", str(out))
-    except AppError as e:
-        yield gr.skip(), warn(str(e)), gr.skip()
-    except Exception as e:  # noqa: BLE001
-        traceback.print_exc(file=sys.stderr)
-        yield gr.skip(), warn(f"internal error ({type(e).__name__}: {e}); see the server log"), gr.skip()
+        for items in zip(*streams, strict=True):
+            if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
+                episodes = list(items)
+                break
+            frames.append(side_by_side([item.obs for item in items]))
+            wait = last_yield + 1.0 / fps - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            last_yield = time.time()
+            totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
+            yield frames[-1], f"step {items[0].t}/{n} · reward so far: {totals}", None
+    finally:
+        for stream in streams:
+            stream.close()
+    elapsed = time.time() - tick
+    row = np.stack([side_by_side(list(obs)) for obs in zip(*(e.obs for e in episodes), strict=True)])
+    out = _episode_video(ctx, row, fps)
+    returns = " · ".join(f"{name} **{e.ret:.1f}**" for name, e in zip(names, episodes, strict=True))
+    yield (row[-1], f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
+           f"rows in {elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} rows/s)", out)
 
 
 def _prune(folder: Path) -> None:

@@ -15,13 +15,15 @@ from typing import Any
 
 import numpy as np
 
+from tpc_core.config import DIAL_SETTINGS
+
 # A quick probe for the page: fitted in seconds on the episodes the app collects, for checkpoints shipped without
 # one (scripts/fit_probes.py fits the shipped ones to a held-out plateau, minutes each on a CPU).
 PROBE_EPOCHS = 3
 PROBE_MAX_FRAMES = 1_500
 #: Backgrounds whose probes fit the balanced loss (the agent's and the background's pixels alike), as the shipped
 #: ones (``scripts/fit_probes.py --loss balanced``): a new natural image every step fills ~99% of a frame.
-BALANCED_PROBE_BACKGROUNDS = ("random", "dial", "dial@0", "dial@0.5", "dial@1")  # the frame is background
+BALANCED_PROBE_BACKGROUNDS = ("random", "dial", *DIAL_SETTINGS)  # the frame is background
 
 
 @dataclass(frozen=True, eq=False)

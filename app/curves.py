@@ -161,13 +161,18 @@ def theory_summary(cards: dict[str, TrainingCard], term: str = "tpc") -> dict | 
             "bound": float(np.mean(bounds)), "fraction": float(np.mean(finals) / max(np.mean(bounds), 1e-9))}
 
 
+def records_infonce(card: TrainingCard) -> bool:
+    """Whether a card kept its InfoNCE terms over training (a TPC-family run trained since card version 3)."""
+    return card.objective == "tpc" and bool((card.history or {}).get("term/tpc"))
+
+
 def theory(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, str]:
     """``term/tpc`` and ``term/spc`` over training against their log K bounds, one colour per checkpoint."""
     infos = catalog.infos(list(paths), 1, MAX_CURVES)
     _one_task(infos)
     cards = {i.name: catalog.card(i.path) for i in infos}
     no_term = [n for n, c in cards.items() if c.objective != "tpc"]
-    no_history = [n for n, c in cards.items() if c.objective == "tpc" and not (c.history or {}).get("term/tpc")]
+    no_history = [n for n, c in cards.items() if c.objective == "tpc" and not records_infonce(c)]
     drawn = {n: c for n, c in cards.items() if n not in no_term and n not in no_history}
     if not drawn:  # not an error: most shipped cards predate the history; say why, with an empty figure
         parts = []

@@ -190,6 +190,17 @@ def _streaming(fn: Callable[..., Iterator[tuple[Any, str, Any]]]) -> Callable[..
     return run
 
 
+def _paced(items: Iterator[Any], fps: int) -> Iterator[Any]:
+    """``items`` at most ``fps`` per second (the page's frame rate)."""
+    last = 0.0
+    for item in items:
+        wait = last + 1.0 / fps - time.time()
+        if wait > 0:
+            time.sleep(wait)
+        last = time.time()
+        yield item
+
+
 def _episode_video(ctx: AppContext, frames: np.ndarray, fps: int) -> str:
     """An H.264 video of ``frames`` in the app's video folder (the oldest pruned)."""
     out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
@@ -207,17 +218,12 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
     n = _steps(ctx, path, steps)
     frames: list[np.ndarray] = []
     tick = time.time()
-    last_yield = 0.0
     episode = None
-    for item in ctx.session.stream_rollout(path, background, split, seed, n):
+    for item in _paced(ctx.session.stream_rollout(path, background, split, seed, n), fps):
         if not hasattr(item, "t"):
             episode = item
             break
         frames.append(item.obs)
-        wait = last_yield + 1.0 / fps - time.time()
-        if wait > 0:
-            time.sleep(wait)
-        last_yield = time.time()
         # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); the upscaled 256x256 PNG cost
         # about twice as much to encode (scripts/bench_stream.py)
         yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
@@ -258,17 +264,13 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
     names = [i.name for i in infos]
     frames: list[np.ndarray] = []
     episodes: list[Any] = [None] * len(infos)
-    tick, last_yield = time.time(), 0.0
+    tick = time.time()
     try:
-        for items in zip(*streams, strict=True):
+        for items in _paced(zip(*streams, strict=True), fps):
             if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
                 episodes = list(items)
                 break
             frames.append(side_by_side([item.obs for item in items]))
-            wait = last_yield + 1.0 / fps - time.time()
-            if wait > 0:
-                time.sleep(wait)
-            last_yield = time.time()
             totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
             yield frames[-1], f"step {items[0].t}/{n} · reward so far: {totals}", None
     finally:
@@ -451,8 +453,8 @@ def theory(ctx: AppContext, paths: Any) -> tuple[Any, str]:
     checkpoints recorded them (Dreamer has no such term; older cards no history), the figure shows the listed
     TPC-family checkpoints that did (:func:`tour.theory_paths`) and says so, so the view is never empty while
     the listing can draw it."""
-    fig, status = curves.theory(ctx.catalog, as_list(paths))
-    if not status.startswith("Nothing to draw"):
+    fig, status = curves.theory(ctx.catalog, as_list(paths))  # checks the selection
+    if any(curves.records_infonce(ctx.catalog.card(p)) for p in as_list(paths)):
         return fig, status
     others = [p for p in tour.theory_paths(ctx.catalog.checkpoints(), ctx.catalog) if p not in as_list(paths)]
     if not others:

@@ -40,7 +40,8 @@ Progress = Callable[[str], None]  # told what the session is doing now (shown in
 def backgrounds() -> tuple[str, ...]:
     """Every background a view may show: each name, and the dial at three settings (``dial@p``: jump
     probability p per step; plain ``dial`` is the checkpoint's own setting)."""
-    from tpc_core.envs.backgrounds import BACKGROUNDS, DIAL_SETTINGS
+    from tpc_core.config import DIAL_SETTINGS
+    from tpc_core.envs.backgrounds import BACKGROUNDS
 
     return (*BACKGROUNDS, *DIAL_SETTINGS)
 

@@ -21,7 +21,7 @@ import numpy as np
 import plotly.graph_objects as go
 
 from app.catalog import AppError, Catalog, CheckpointInfo, world_models_cover_more
-from app.curves import theory, theory_summary
+from app.curves import records_infonce, theory, theory_summary
 from app.figures import _style
 from tpc_core.results import claims as claims_mod
 from tpc_core.results.evaluation import RESULTS, current, load_results
@@ -304,7 +304,7 @@ def theory_paths(infos: Sequence[CheckpointInfo], catalog: Catalog) -> list[str]
             card = catalog.card(info.path)
         except AppError:
             continue
-        if card.objective == "tpc" and (card.history or {}).get("term/tpc"):
+        if records_infonce(card):
             picked.append(info)
         if len(picked) == 3:
             break

@@ -271,7 +271,8 @@ def test_dial_uses_the_split_of_the_corpus_and_bad_p_is_a_clear_error() -> None:
 
 
 def test_a_dial_setting_names_its_jump_probability() -> None:
-    from tpc_core.envs.backgrounds import DIAL_SETTINGS, parse_setting
+    from tpc_core.config import DIAL_SETTINGS
+    from tpc_core.envs.backgrounds import parse_setting
 
     assert parse_setting("video") == ("video", None) and parse_setting("dial") == ("dial", None)
     assert [parse_setting(s) for s in DIAL_SETTINGS] == [("dial", 0.0), ("dial", 0.5), ("dial", 1.0)]

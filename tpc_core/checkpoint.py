@@ -109,20 +109,18 @@ def _skeleton(cfg: Config, action_dim: int) -> Agent:
         return build(cfg, action_dim, device="meta", precision="fp32")
 
 
-def expected_tensors(cfg: Config, action_dim: int, weights_dtype: torch.dtype = torch.float32
+def expected_tensors(agent: Agent, weights_dtype: torch.dtype = torch.float32
                      ) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
-    """Every tensor :func:`save` writes for this architecture (optimiser state aside; :func:`check_tensors`):
-    name -> (shape, dtype)."""
-    agent = _skeleton(cfg, action_dim)
+    """Every tensor :func:`save` writes for ``agent``'s architecture (optimiser state aside;
+    :func:`check_tensors`): name -> (shape, dtype)."""
     out = {f"agent/{k}": (tuple(v.shape), weights_dtype if v.is_floating_point() else v.dtype)
            for k, v in agent.state_dict().items()}
     out["rng/torch"] = (tuple(torch.get_rng_state().shape), torch.uint8)
     return out
 
 
-def _param_shapes(cfg: Config, action_dim: int) -> dict[str, list[tuple[int, ...]]]:
+def _param_shapes(agent: Agent) -> dict[str, list[tuple[int, ...]]]:
     """The parameter shapes of each optimiser, in its order (the index of ``optim/<opt>/<index>/<key>``)."""
-    agent = _skeleton(cfg, action_dim)
     return {name: [tuple(p.shape) for g in opt.param_groups for p in g["params"]]
             for name, opt in agent.optims.items()}
 
@@ -135,12 +133,13 @@ def check_tensors(path: str | os.PathLike, cfg: Config, action_dim: int, meta: d
     dtype_name = meta.get("weights_dtype", "float32")
     if dtype_name not in WEIGHT_DTYPES:
         raise CheckpointError(f"{path}: weights_dtype must be one of {sorted(WEIGHT_DTYPES)}; got {dtype_name!r:.40}")
-    expected = expected_tensors(cfg, action_dim, WEIGHT_DTYPES[dtype_name])
+    skeleton = _skeleton(cfg, action_dim)  # the stored architecture's names and shapes, nothing allocated
+    expected = expected_tensors(skeleton, WEIGHT_DTYPES[dtype_name])
     missing = sorted(set(expected) - set(tensors))
     if missing:
         raise CheckpointError(f"{path}: tensor {missing[0]} of the stored architecture is missing"
                               + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    shapes = _param_shapes(cfg, action_dim) if any(k.startswith("optim/") for k in tensors) else {}
+    shapes = _param_shapes(skeleton) if any(k.startswith("optim/") for k in tensors) else {}
     for name, value in tensors.items():
         if name in expected:
             shape, dtype = expected[name]
@@ -208,14 +207,21 @@ def read_card(path: str | os.PathLike) -> TrainingCard:
     return _checked_metadata(path)[1]
 
 
+def _read_checked(path: str | os.PathLike) -> tuple[dict[str, str], dict[str, torch.Tensor], Config,
+                                                  TrainingCard, dict[str, Any], int]:
+    """Metadata, tensors, config, card, counters and action size of a file that passed every check: the
+    metadata's (:func:`_checked`) and every tensor's (:func:`check_tensors`)."""
+    meta, tensors = read(path)
+    cfg, card, counters, action_dim = _checked(path, meta)
+    check_tensors(path, cfg, action_dim, meta, tensors)
+    return meta, tensors, cfg, card, counters, action_dim
+
+
 def verify(path: str | os.PathLike) -> TrainingCard:
     """The training card of a file that passes every check of :func:`load` (metadata and every tensor), without
     building an agent; the app's listing calls it, so a crafted or broken file is listed as skipped with the
     reason."""
-    meta, tensors = read(path)
-    cfg, card, _, action_dim = _checked(path, meta)
-    check_tensors(path, cfg, action_dim, meta, tensors)
-    return card
+    return _read_checked(path)[3]
 
 
 def _checked_metadata(path: str | os.PathLike) -> tuple[Config, TrainingCard, dict[str, Any], int]:
@@ -258,9 +264,7 @@ def load(path: str | os.PathLike, device: str | torch.device | None = None, resu
     resuming, else ``auto`` (the fastest on this machine: analysis and acting need not run in the precision a
     run trained in; evaluations that are reported do, :mod:`tpc_core.results.evaluation`).
     """
-    meta, tensors = read(path)
-    cfg, card, counters, action_dim = _checked(path, meta)
-    check_tensors(path, cfg, action_dim, meta, tensors)
+    meta, tensors, cfg, card, counters, action_dim = _read_checked(path)
     agent = build(cfg, action_dim, device=device, precision=_asked_precision(precision, resume, card, cfg))
     weights = {k[len("agent/"):]: v.float() if v.is_floating_point() else v
                for k, v in tensors.items() if k.startswith("agent/")}

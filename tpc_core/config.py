@@ -343,6 +343,9 @@ BACKGROUND_NAMES = ("none", "video", "random", "motion", "dial")
 #: Bundled clip sets (``env.clips``; :mod:`tpc_core.envs.corpus`) and the backgrounds that use them.
 CLIP_SETS = ("natural", "legacy")
 CLIP_BACKGROUNDS = ("video", "random", "dial")
+#: The dial's settings that the app and the study offer (``dial@p``: the dial background at ``jump_p = p``;
+#: :func:`tpc_core.envs.backgrounds.parse_setting`).
+DIAL_SETTINGS = ("dial@0", "dial@0.5", "dial@1")
 MASK_MODES = ("segmentation", "color_key")
 #: ``model.actor_dist``: Dreamer's tanh-squashed Normal (the paper's), or DreamerV2's truncated Normal.
 ACTOR_DISTS = ("tanh_normal", "trunc_normal")

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .config import GRUS
 from .nets import LayerNormGRUCell, hidden_layer, mlp
 
 STD_FLOOR = 1e-4  # numerical guard only (the authors' prior has no minimum std)
@@ -65,8 +66,8 @@ class RSSM(nn.Module):
         super().__init__()
         if posterior not in ("deterministic", "stochastic"):
             raise ValueError(f"posterior must be deterministic or stochastic, got {posterior!r}")
-        if gru not in ("gru", "ln_gru"):
-            raise ValueError(f"gru must be gru or ln_gru, got {gru!r}")
+        if gru not in GRUS:
+            raise ValueError(f"gru must be one of {GRUS}, got {gru!r}")
         self.code_dim, self.deter_dim = code_dim, deter_dim
         self.posterior, self.min_std, self.smoothing = posterior, min_std, smoothing
         self.img_in = nn.Sequential(*hidden_layer(code_dim + action_dim, hidden, norm_act))

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .behavior import ema_update as soft_update  # target <- (1 - tau) target + tau source
 from .config import Config, validate
 from .nets import preprocess
 from .precision import Precision
@@ -149,13 +150,6 @@ def bisim_target(reward: torch.Tensor, perm: torch.Tensor, mu: torch.Tensor, sig
     r_dist = F.smooth_l1_loss(reward, reward[perm], reduction="none")
     w2 = torch.sqrt((mu - mu[perm]).pow(2) + (sigma - sigma[perm]).pow(2))
     return r_dist[:, None] + discount * w2
-
-
-@torch.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``target <- (1 - tau) target + tau source``, parameter by parameter."""
-    for t, s in zip(target.parameters(), source.parameters(), strict=True):
-        t.lerp_(s, tau)
 
 
 class SACAgent(nn.Module):

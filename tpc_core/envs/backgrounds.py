@@ -44,6 +44,14 @@ def color_key_mask(image: np.ndarray) -> np.ndarray:
     return ~((b > g) & (b > r))
 
 
+def ping_pong(i: int, n: int) -> int:
+    """Frame ``i`` of a clip of ``n`` frames played forward, then backward, and so on (never a jump)."""
+    if n == 1:
+        return 0
+    i %= 2 * n - 2
+    return i if i < n else 2 * n - 2 - i
+
+
 class BackgroundSource:
     """Base class: ``reset(rng)`` once per episode, then ``frame(t)`` per agent step."""
 
@@ -93,11 +101,7 @@ class VideoBackground(BackgroundSource):
 
     def index(self, t: int) -> int:
         """Clip frame shown at agent step ``t`` (ping-pong playback from ``start``)."""
-        n = len(self.clip.frames)
-        if n == 1:
-            return 0
-        i = (self.start + t) % (2 * n - 2)
-        return i if i < n else 2 * n - 2 - i
+        return ping_pong(self.start + t, len(self.clip.frames))
 
     def frame(self, t: int) -> np.ndarray:
         if self.clip is None:
@@ -216,12 +220,9 @@ class DialBackground(BackgroundSource):
         start = self.segment_start(t)
         draw = np.random.default_rng([self._episode_seed, 1, start])
         c = int(draw.integers(len(self.clips)))
-        n, first = len(self.clips[c].frames), int(draw.integers(len(self.clips[c].frames)))
-        mirror = bool(draw.integers(2))
-        if n == 1:
-            return c, 0, mirror
-        i = (first + t - start) % (2 * n - 2)  # ping-pong playback, as the video background
-        return c, (i if i < n else 2 * n - 2 - i), mirror
+        n = len(self.clips[c].frames)
+        first, mirror = int(draw.integers(n)), bool(draw.integers(2))
+        return c, ping_pong(first + t - start, n), mirror  # played as the video background plays its clip
 
     def frame(self, t: int) -> np.ndarray:
         c, i, mirror = self.schedule(t)
@@ -236,10 +237,6 @@ BACKGROUNDS: dict[str, type[BackgroundSource]] = {
     "motion": MotionBackground,
     "dial": DialBackground,
 }
-
-
-#: The dial's settings that the app and the study offer (``dial@p``: the dial background at ``jump_p = p``).
-DIAL_SETTINGS = ("dial@0", "dial@0.5", "dial@1")
 
 
 def parse_setting(spec: str) -> tuple[str, float | None]:

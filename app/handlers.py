@@ -399,9 +399,9 @@ def reward_weight_pairs(ctx: AppContext) -> str:
     """The tab's answer: each setting trained at several λ4, side by side (final policies, mean ± std over seeds,
     n, both clip splits) with the measured verdict (:mod:`tpc_core.results.reward_weight`)."""
     from tpc_core.results.evaluation import RESULTS, load_results
-    from tpc_core.results.reward_weight import markdown, weight_groups
+    from tpc_core.results.reward_weight import EFFECTS, load_effects, markdown, weight_groups
 
-    groups = weight_groups(ctx.catalog.checkpoint_dir, load_results(RESULTS))
+    groups = weight_groups(ctx.catalog.checkpoint_dir, load_results(RESULTS), load_effects(EFFECTS))
     return ("### What the reward weight does\nThe same setting at each λ4, final policies (many-episode evaluations "
             "where recorded, else the last evaluation of the card):\n\n" + markdown(groups))
 

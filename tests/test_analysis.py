@@ -518,3 +518,39 @@ def test_probe_training_data_pairs_each_frame_with_posterior_and_prior_features(
     for settings in (ProbeSettings(with_prior=False), ProbeSettings(feature="deter")):
         alone, y = probe_training_data(lat, frames, settings)
         assert alone.shape[1] == t and y is frames
+
+
+# ---------------------------------------------------------------------------- what the reward weight does
+def test_weight_effects_match_a_direct_computation(checkpoints) -> None:
+    """The three measures of :mod:`tpc_core.analysis.weight_effects`, recomputed from the same episodes: the
+    reward head's R^2 over every step, the held-out state probe, and the shift against another draw of the
+    background; deterministic; a model-free agent and too few episodes are refused."""
+    from tpc_core.analysis.latents import background_sensitivity
+    from tpc_core.analysis.rollouts import collect_rollouts, filter_frames, rerender
+    from tpc_core.analysis.state_probe import state_probe_r2, state_targets
+    from tpc_core.analysis.weight_effects import HELD, SEED, weight_effects
+
+    agent = load_agent(checkpoints["tpc"])
+    env_cfg = dataclasses.replace(agent.cfg.env, background="random")
+    got = weight_effects(agent, env_cfg, episodes=3)
+    assert (got.background, got.compared_with, got.split, got.episodes) == ("random", "random", "test", 3)
+    assert got == weight_effects(agent, env_cfg, episodes=3)
+
+    rollout = collect_rollouts(agent, env_cfg, 3, split="test", seed=SEED)
+    feat = rollout.latents.feat()
+    with torch.no_grad():
+        reward = agent.wm.reward_mean(torch.as_tensor(feat, dtype=torch.float32)).numpy().reshape(-1)
+    truth = rollout.rewards.reshape(-1)
+    r2 = 1 - ((truth - reward) ** 2).sum() / ((truth - truth.mean()) ** 2).sum()
+    assert got.reward_r2 == pytest.approx(r2, rel=1e-4, abs=1e-6)
+    targets = state_targets(env_cfg, rollout.physics).values
+    assert got.state_r2 == pytest.approx(np.nanmean(state_probe_r2(feat, targets, np.arange(3 - HELD),
+                                                                   np.arange(3 - HELD, 3))))
+    frames, _ = rerender(env_cfg, rollout.physics, "random", "test", SEED + 1)
+    switched = filter_frames(agent, frames, rollout.actions).feat()
+    assert not np.array_equal(frames, rollout.frames)  # another draw of the background, the same states
+    assert got.shift == pytest.approx(background_sensitivity(feat, switched, seed=SEED).ratio) and got.shift > 0
+    with pytest.raises(ValueError, match="episodes must be"):
+        weight_effects(agent, env_cfg, episodes=HELD)
+    with pytest.raises(ValueError, match="model-free"):
+        weight_effects(torch.nn.Linear(1, 1), env_cfg)

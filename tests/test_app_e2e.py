@@ -114,6 +114,46 @@ def test_page_rollout_background_switch_and_viser(app_server):
     assert not outside, f"requests left the machine: {outside[:5]}"
 
 
+def test_every_tab_opens_on_a_populated_figure(app_server):
+    """Each instrument run with the defaults it opens on (no control touched) shows a figure, and no warning."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright Python package is missing")
+    url, _ = app_server
+    runs = {  # tab: (run button or None where opening the tab draws, figures that must appear, status)
+        "Imagined vs real": ("#imagine-run", ["#imagine-plot .js-plotly-plot", "#imagine-grid img"], "#imagine-status"),
+        "Latents": ("#latents-run", ["#latents-plot .js-plotly-plot"], "#latents-status"),
+        "Probes": ("#probes-run", ["#probes-grid img"], "#probes-status"),
+        "Reward weight": (None, ["#reward-plot .js-plotly-plot"], "#reward-status"),
+        "Learning curves": (None, ["#curves-plot .js-plotly-plot", "#theory-plot .js-plotly-plot"],
+                            "#curves-status"),
+    }
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1300, "height": 2000})
+            page.goto(url)
+            page.wait_for_selector("#tour-question")
+            for tab, (button, figures, status) in runs.items():
+                page.get_by_role("tab", name=tab).click()
+                if button:
+                    page.click(button)
+                for selector in figures:
+                    page.wait_for_selector(selector, timeout=180_000)
+                    # a Plotly figure with at least one drawn trace, or an image with pixels
+                    drawn = page.evaluate("""(sel) => { const el = document.querySelector(sel);
+                        if (el.tagName === 'IMG') return el.complete && el.naturalWidth > 0;
+                        return (el.data || []).length > 0 || el.querySelectorAll('.trace, .point').length > 0; }""",
+                                          selector)
+                    assert drawn, f"{tab}: {selector} is empty"
+                page.wait_for_function("(sel) => document.querySelector(sel)?.innerText.trim().length > 0",
+                                       arg=status, timeout=60_000)
+                text = page.inner_text(status)
+                assert "⚠️" not in text, f"{tab}: {text[:300]}"
+            # the theory figure draws TPC's InfoNCE term against its bound (Dreamer, which has none, is left out)
+            assert "tpc: last value" in page.inner_text("#theory-status")
+        finally:
+            browser.close()
+
+
 # ---------------------------------------------------------------------------------------- the tour
 @pytest.fixture(scope="module")
 def tour_server(tmp_path_factory, debug_checkpoints, debug_random_checkpoints, free_port):

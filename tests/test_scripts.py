@@ -471,3 +471,20 @@ def test_reward_weight_pairs_come_from_the_evaluation_records(tmp_path):
     # without a current evaluation record, the card's last evaluation stands in (on its own split only)
     fallback = weight_groups(folder, {})
     assert fallback[0].rows[0].summary("test") == (999.0, 0.0, 2) and fallback[0].rows[0].summary("train") is None
+
+    # the latent and reward-head measures of the same checkpoints, where their record is of this very file
+    def effect(name, shift, reward_r2, state_r2, sha=None):
+        path = folder / f"{name}.safetensors"
+        return key_of(path), {"shift": shift, "reward_r2": reward_r2, "state_r2": state_r2,
+                              "sha256": sha or checkpoint_hash(path)}
+
+    effects = dict([effect("tpc_r1_s0", 0.8, -1.0, 0.1), effect("tpc_r1_s1", 0.6, -0.5, 0.3),
+                    effect("tpc_r1000_s0", 0.5, 0.5, 0.2), effect("dreamer_r1_s0", 9.0, 9.0, 9.0),
+                    effect("tpc_r1000_step", 9.0, 9.0, 9.0, sha="stale")])
+    g = weight_groups(folder, results, effects)[0]
+    assert g.rows[0].effect("shift") == pytest.approx((0.7, 0.1, 2)) and g.rows[1].effect("reward_r2") == (0.5, 0.0, 1)
+    assert g.verdict().endswith("From lambda4 = 1 to 1000: shift (background switch) 0.70 (n=2) -> 0.50 (n=1), "
+                                "reward head R² -0.75 (n=2) -> 0.50 (n=1), state R² 0.20 (n=2) -> 0.20 (n=1)")
+    assert "| 90.0 +- 10.0 (n=2) | 0.70 +- 0.10 (n=2) | -0.75 +- 0.25 (n=2) | 0.20 +- 0.10 (n=2) |" in markdown([g])
+    assert weight_groups(folder, results, {})[0].rows[0].effect("shift") is None  # none measured: no sentence
+    assert "From lambda4" not in weight_groups(folder, results, {})[0].verdict()

@@ -116,6 +116,10 @@ def test_the_presets_carry_the_published_recipes():
     curl = make_config("paper", "curl")
     assert curl.sac.critic_lr == 1e-3 and (curl.sac.critic_tau, curl.sac.encoder_tau) == (0.01, 0.05)
     assert curl.sac.log_std_min == -10.0 and curl.train.batch == 128
+    # cpu: the same update ratio (one per agent step), the batch sized for 100k env steps in 90 min on 2 cores
+    cpu = {m: make_config("cpu", m) for m in ("curl", "dbc")}
+    assert (cpu["curl"].train.batch, cpu["dbc"].train.batch) == (32, 64)
+    assert all(c.train.updates_per_episode == 125 and c.env.action_repeat == 8 for c in cpu.values())
     with pytest.raises(ValueError, match="must be sac.frame_stack \\+ 1"):
         make_config("cpu", "curl", train={"seq_len": 32})
     with pytest.raises(ValueError, match="sac.log_std_min .* must be below sac.log_std_max"):

@@ -242,14 +242,16 @@ _METHOD_EXTRAS: dict[str, dict[str, dict[str, Any]]] = {
 #: step (125 per 1,000-step episode) after 1,000 random agent steps (8 episodes). ``paper``: the published
 #: recipes, batch 128 (DBC's paper: lr 1e-5 for critic, actor and encoder, tau 0.005 for Q and the encoder,
 #: log std in [-5, 2]; CURL's scripts: lr 1e-3, tau 0.01 / 0.05, log std in [-10, 2]). ``cpu``: the scripts'
-#: rates at batch 64, sized for 100k env steps on 2 cores (docs/EXPERIMENTS.md). ``debug``: seconds.
+#: rates and update ratio, the batch sized for 100k env steps in 90 min on 2 cores: CURL 32 (its key encoder and
+#: contrastive pass cost ~0.26-0.38 s per update there), DBC 64 (~0.28-0.30 s; docs/EXPERIMENTS.md). ``debug``:
+#: seconds.
 _SAC_STEPS = {"env": {"action_repeat": 8}, "train": {"seq_len": 4, "updates_per_episode": 125, "prefill_episodes": 8}}
 _SAC_PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "paper": {"curl": {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 128}},
               "dbc": {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 128},
                       "sac": {"actor_lr": 1e-5, "critic_lr": 1e-5, "encoder_lr": 1e-5, "critic_tau": 0.005,
                               "encoder_tau": 0.005, "log_std_min": -5.0}}},
-    "cpu": {m: {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": 64}} for m in ("curl", "dbc")},
+    "cpu": {m: {**_SAC_STEPS, "train": {**_SAC_STEPS["train"], "batch": b}} for m, b in (("curl", 32), ("dbc", 64))},
     "debug": {m: {"env": {"action_repeat": 8}, "train": {"seq_len": 4},
                   "sac": {"feature_dim": 8, "conv_channels": 4, "conv_layers": 2, "hidden": 16,
                           "transition_hidden": 16, "actor_every": 1, "target_every": 1}} for m in ("curl", "dbc")},

@@ -190,15 +190,27 @@ def _streaming(fn: Callable[..., Iterator[tuple[Any, str, Any]]]) -> Callable[..
     return run
 
 
-def _paced(items: Iterator[Any], fps: int) -> Iterator[Any]:
-    """``items`` at most ``fps`` per second (the page's frame rate)."""
-    last = 0.0
-    for item in items:
-        wait = last + 1.0 / fps - time.time()
-        if wait > 0:
-            time.sleep(wait)
-        last = time.time()
-        yield item
+class Paced:
+    """``items`` at most ``fps`` per second (the page's frame rate), on a schedule fixed at the first item, so a
+    slow frame is caught up and the rate does not drift; :meth:`rate` is the rate the frames went out at."""
+
+    def __init__(self, items: Iterator[Any], fps: int) -> None:
+        self.items, self.fps, self.times = items, fps, []
+
+    def __iter__(self) -> Iterator[Any]:
+        for k, item in enumerate(self.items):
+            if self.times:
+                wait = self.times[0] + k / self.fps - time.time()
+                if wait > 0:
+                    time.sleep(wait)
+            self.times.append(time.time())
+            yield item
+
+    def rate(self, frames: int, unit: str = "frames") -> str:
+        """``streamed N frames in S s (R frames/s, asked F)``, from the first frame out to the last."""
+        span = self.times[frames - 1] - self.times[0] if frames > 1 else 0.0
+        rate = (frames - 1) / span if span > 0 else float("nan")
+        return f"streamed {frames} {unit} in {span:.1f} s ({rate:.1f} {unit}/s, asked {self.fps})"
 
 
 def _episode_video(ctx: AppContext, frames: np.ndarray, fps: int) -> str:
@@ -217,9 +229,9 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
     fps = check_int(fps, 1, MAX_FPS, "fps")
     n = _steps(ctx, path, steps)
     frames: list[np.ndarray] = []
-    tick = time.time()
     episode = None
-    for item in _paced(ctx.session.stream_rollout(path, background, split, seed, n), fps):
+    paced = Paced(ctx.session.stream_rollout(path, background, split, seed, n), fps)
+    for item in paced:
         if not hasattr(item, "t"):
             episode = item
             break
@@ -227,11 +239,8 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
         # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); the upscaled 256x256 PNG cost
         # about twice as much to encode (scripts/bench_stream.py)
         yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
-    elapsed = time.time() - tick
     out = _episode_video(ctx, episode.obs, fps)
-    yield (episode.obs[-1],
-           f"return **{episode.ret:.1f}** over {episode.steps} steps · streamed {len(frames)} frames in "
-           f"{elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} frames/s)", out)
+    yield episode.obs[-1], f"return **{episode.ret:.1f}** over {episode.steps} steps · {paced.rate(len(frames))}", out
 
 
 MAX_ROW = 3  # checkpoints acting side by side
@@ -264,9 +273,9 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
     names = [i.name for i in infos]
     frames: list[np.ndarray] = []
     episodes: list[Any] = [None] * len(infos)
-    tick = time.time()
+    paced = Paced(zip(*streams, strict=True), fps)
     try:
-        for items in _paced(zip(*streams, strict=True), fps):
+        for items in paced:
             if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
                 episodes = list(items)
                 break
@@ -276,12 +285,10 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
     finally:
         for stream in streams:
             stream.close()
-    elapsed = time.time() - tick
     row = np.stack([side_by_side(list(obs)) for obs in zip(*(e.obs for e in episodes), strict=True)])
     out = _episode_video(ctx, row, fps)
     returns = " · ".join(f"{name} **{e.ret:.1f}**" for name, e in zip(names, episodes, strict=True))
-    yield (row[-1], f"returns over {episodes[0].steps} steps: {returns} · streamed {len(frames)} "
-           f"rows in {elapsed:.1f} s ({len(frames) / max(elapsed, 1e-9):.1f} rows/s)", out)
+    yield row[-1], f"returns over {episodes[0].steps} steps: {returns} · {paced.rate(len(frames), 'rows')}", out
 
 
 def _prune(folder: Path) -> None:

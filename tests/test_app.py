@@ -249,6 +249,18 @@ def test_visitors_do_not_disturb_each_other(ctx):
         assert results[bg] == pytest.approx(fresh.episode(path, bg, "train", 11, 15).ret)
 
 
+def test_frames_go_out_no_faster_than_asked_on_a_fixed_schedule():
+    paced = h.Paced(iter(range(11)), fps=100)
+    tick = time.time()
+    assert list(paced) == list(range(11))
+    assert time.time() - tick >= 0.1 - 1e-3  # 10 intervals of 1/100 s at least
+    # frame k leaves no earlier than k / fps after the first (a schedule: a late frame does not delay the rest)
+    assert all(t >= paced.times[0] + k / 100 - 1e-4 for k, t in enumerate(paced.times))
+    assert re.fullmatch(r"streamed 11 frames in \d+\.\d s \((\d+\.\d) frames/s, asked 100\)", paced.rate(11))
+    assert float(re.search(r"\((\S+) frames/s", paced.rate(11)).group(1)) <= 100.5
+    assert "nan" in h.Paced(iter([0]), fps=5).rate(1)
+
+
 def test_memo_computes_each_key_once():
     memo, calls = Memo(2), []
     threads = [threading.Thread(target=memo.get, args=("k", lambda: calls.append(1) or time.sleep(0.1)))

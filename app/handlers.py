@@ -213,6 +213,12 @@ class Paced:
         return f"streamed {frames} {unit} in {span:.1f} s ({rate:.1f} {unit}/s, asked {self.fps})"
 
 
+def _unless_repeated(frame: np.ndarray, previous: np.ndarray | None) -> Any:
+    """``frame``, or no update where it equals the one on the page: Gradio writes a repeated image to the same
+    cache file again, in place, while the page may still be reading it (a truncated response)."""
+    return gr.skip() if previous is not None and np.array_equal(frame, previous) else frame
+
+
 def _episode_video(ctx: AppContext, frames: np.ndarray, fps: int) -> str:
     """An H.264 video of ``frames`` in the app's video folder (the oldest pruned)."""
     out = ctx.video_dir / f"rollout-{uuid.uuid4().hex[:10]}.mp4"
@@ -235,10 +241,11 @@ def rollout(ctx: AppContext, path: Any, background: Any, split: Any, seed: Any, 
         if not hasattr(item, "t"):
             episode = item
             break
-        frames.append(item.obs)
         # the 64x64 frame itself: the page scales it up, pixelated (PAGE_CSS); the upscaled 256x256 PNG cost
         # about twice as much to encode (scripts/bench_stream.py)
-        yield item.obs, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
+        shown = _unless_repeated(item.obs, frames[-1] if frames else None)
+        frames.append(item.obs)
+        yield shown, f"step {item.t}/{n} · reward so far **{item.total:.1f}**", None
     out = _episode_video(ctx, episode.obs, fps)
     yield episode.obs[-1], f"return **{episode.ret:.1f}** over {episode.steps} steps · {paced.rate(len(frames))}", out
 
@@ -279,9 +286,11 @@ def rollout_row(ctx: AppContext, paths: Any, background: Any, split: Any, seed: 
             if not hasattr(items[0], "t"):  # every stream ends with its episode, after the same steps
                 episodes = list(items)
                 break
-            frames.append(side_by_side([item.obs for item in items]))
+            row = side_by_side([item.obs for item in items])
+            shown = _unless_repeated(row, frames[-1] if frames else None)
+            frames.append(row)
             totals = " · ".join(f"{name} **{item.total:.1f}**" for name, item in zip(names, items, strict=True))
-            yield frames[-1], f"step {items[0].t}/{n} · reward so far: {totals}", None
+            yield shown, f"step {items[0].t}/{n} · reward so far: {totals}", None
     finally:
         for stream in streams:
             stream.close()

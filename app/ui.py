@@ -135,7 +135,7 @@ def build(ctx: AppContext) -> gr.Blocks:
                 l_ckpts = gr.Dropdown(opts, value=trio, multiselect=True, max_choices=3, allow_custom_value=True,
                                       label="checkpoints (up to 3, one task)", elem_id="latents-checkpoints")
                 with gr.Row():
-                    l_common = _common("latents")
+                    l_common = _common("latents", background="video")  # a shift to show
                     l_color = gr.Radio(list(COLOR_MODES), value="time", label="colour by",
                                        elem_id="latents-color")
                 l_run = gr.Button("Show latents", variant="primary", elem_id="latents-run")

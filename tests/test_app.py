@@ -259,6 +259,10 @@ def test_frames_go_out_no_faster_than_asked_on_a_fixed_schedule():
     assert re.fullmatch(r"streamed 11 frames in \d+\.\d s \((\d+\.\d) frames/s, asked 100\)", paced.rate(11))
     assert float(re.search(r"\((\S+) frames/s", paced.rate(11)).group(1)) <= 100.5
     assert "nan" in h.Paced(iter([0]), fps=5).rate(1)
+    # a frame equal to the one on the page is not sent again (Gradio would rewrite its cache file in place)
+    frame = np.zeros((4, 4, 3), np.uint8)
+    assert h._unless_repeated(frame, None) is frame and h._unless_repeated(frame, frame + 1) is frame
+    assert not isinstance(h._unless_repeated(frame, frame.copy()), np.ndarray)
 
 
 def test_memo_computes_each_key_once():

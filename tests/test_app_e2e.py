@@ -94,9 +94,9 @@ def test_page_rollout_background_switch_and_viser(app_server):
                 time.sleep(2.5)  # software WebGL draws the new scene
                 return " ".join(titles), page.locator("#viser-frame").screenshot()
 
+            titles_motion, canvas_motion = switch("motion")  # the tab opens on video: a change each way
+            assert "tpc" in titles_motion and "dreamer" in titles_motion
             titles_video, canvas_video = switch("video")
-            assert "tpc" in titles_video and "dreamer" in titles_video
-            titles_motion, canvas_motion = switch("motion")
             assert titles_motion != titles_video, "the 2D plot did not change with the background"
             assert canvas_motion != canvas_video, "the Viser canvas did not change with the background"
 
@@ -148,6 +148,8 @@ def test_every_tab_opens_on_a_populated_figure(app_server):
                                        arg=status, timeout=60_000)
                 text = page.inner_text(status)
                 assert "⚠️" not in text, f"{tab}: {text[:300]}"
+                if tab == "Latents":  # the default compares two backgrounds, so that there is a shift to see
+                    assert "with background none and video" in text, text[:300]
             # the theory figure draws TPC's InfoNCE term against its bound (Dreamer, which has none, is left out)
             assert "tpc: last value" in page.inner_text("#theory-status")
         finally:

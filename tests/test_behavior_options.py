@@ -19,7 +19,8 @@ from tpc_core.nets import Actor, TruncatedNormal
 PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
 NEW_FIELDS = {"env": {"jump_p"}, "model": {"actor_dist", "norm_act", "gru", "reward_head", "value_head"},
               "objective": {"kl_balance"},
-              "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"}}
+              "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"},
+              "train": {"frozen_model"}}
 
 
 def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():

@@ -115,3 +115,31 @@ def test_training_does_not_import_the_analysis_package():
             "assert not bad, bad")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+
+
+def test_a_frozen_world_model_stays_fixed_while_the_behaviour_learns(tmp_path):
+    """``train.frozen_model``: the run loads another checkpoint's world model and only its actor and value
+    change; a checkpoint of another method, another task or another world-model shape is a clear error."""
+    source_cfg = make_config("debug", "tpc", train={"steps": 80, "device": "cpu"})
+    train(source_cfg, tmp_path / "source", progress=False, tensorboard=False)
+    source = tmp_path / "source" / CHECKPOINT
+    before = load_agent(source)
+    cfg = make_config("debug", "tpc", train={"steps": 120, "device": "cpu", "frozen_model": str(source), "seed": 1})
+    card = train(cfg, tmp_path / "frozen", progress=False, tensorboard=False)
+    after = load_agent(tmp_path / "frozen" / CHECKPOINT)
+    assert card.updates > 0 and card.config["train"]["frozen_model"] == str(source)
+    for name, value in before.wm.state_dict().items():
+        assert torch.equal(value, after.wm.state_dict()[name]), name
+    fresh = checkpoint.build(cfg, after.action_dim)  # the behaviour started fresh and has learned
+    assert any(not torch.equal(a, b) for a, b in zip(after.actor.parameters(), fresh.actor.parameters(), strict=True))
+    lines = [json.loads(x) for x in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
+    assert any("loss/actor" in x for x in lines) and not any("grad_norm/model" in x for x in lines)
+    for changes, message in [({"method": "dreamer"}, "a tpc model of"), ({"model": {"units": 8}}, "differs from"),
+                             ({"env": {"task": "cartpole_swingup"}}, "a tpc model of cartpole_balance")]:
+        method = changes.pop("method", "tpc")
+        other = make_config("debug", method, train={"steps": 80, "device": "cpu", "frozen_model": str(source)},
+                            **changes)
+        with pytest.raises(checkpoint.CheckpointError, match=message):
+            train(other, tmp_path / f"bad_{method}_{len(changes)}_{message[:5]}", progress=False, tensorboard=False)
+    with pytest.raises(ValueError, match="needs a world model"):
+        make_config("debug", "curl", train={"frozen_model": str(source)})

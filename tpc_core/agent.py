@@ -236,13 +236,18 @@ class Agent(nn.Module):
                            torch.stack(neg_log_probs) if neg_log_probs else None)
 
     def train_step(self, batch: dict[str, torch.Tensor], behave: bool = True) -> dict[str, float]:
-        """One world-model update and (unless ``behave`` is False) one actor and one value update."""
+        """One world-model update and (unless ``behave`` is False) one actor and one value update. With
+        ``train.frozen_model`` the world model only filters the batch (its loss is logged, not optimised)."""
         metrics: dict[str, float] = {}
-        loss, terms, out = self.model_loss(batch)
+        learn_model = not self.cfg.train.frozen_model
+        with contextlib.nullcontext() if learn_model else torch.no_grad():
+            loss, terms, out = self.model_loss(batch)
         metrics.update({f"term/{k}": float(v.detach()) for k, v in terms.items()})
         metrics.update(nce_bounds(self.cfg.objective, *out.states.code.shape[:2]))
         metrics["loss/model"] = float(loss.detach())
-        metrics["grad_norm/model"], ok = self._optimize("model", loss, list(self.wm.parameters()))
+        ok = True
+        if learn_model:
+            metrics["grad_norm/model"], ok = self._optimize("model", loss, list(self.wm.parameters()))
         skipped = not ok
         if behave:
             b = self.cfg.behavior

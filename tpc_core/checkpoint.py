@@ -309,6 +309,25 @@ def export(source: str | os.PathLike, target: str | os.PathLike, exported_from: 
     return save(target, agent, card, counters, optimizer=False, half=True), card
 
 
+def load_frozen_model(agent: Agent, path: str | os.PathLike) -> None:
+    """Copy the world model of the checkpoint at ``path`` into ``agent`` (``train.frozen_model``), after every
+    check of loading: the same method and task, and the same world-model tensors (names and shapes), else a
+    :class:`CheckpointError` that says what differs."""
+    source = load_agent(path, device=agent.device)
+    if not hasattr(source, "wm"):
+        raise CheckpointError(f"{path}: a {source.cfg.method} checkpoint has no world model to freeze")
+    if (source.cfg.method, source.cfg.env.task) != (agent.cfg.method, agent.cfg.env.task):
+        raise CheckpointError(f"{path}: a {source.cfg.method} model of {source.cfg.env.task}; this run is "
+                              f"{agent.cfg.method} on {agent.cfg.env.task}")
+    mine, theirs = agent.wm.state_dict(), source.wm.state_dict()
+    differ = sorted(k for k in set(mine) | set(theirs)
+                    if k not in mine or k not in theirs or mine[k].shape != theirs[k].shape)
+    if differ:
+        raise CheckpointError(f"{path}: its world model differs from this run's in {len(differ)} tensor(s), e.g. "
+                              f"{', '.join(differ[:3])} (the model fields that shape the world model must match)")
+    agent.wm.load_state_dict({k: v.to(mine[k].dtype) for k, v in theirs.items()})
+
+
 def load_agent(path: str | os.PathLike, device: str | torch.device | None = "cpu",
                precision: str | None = None) -> Agent:
     """An agent ready to act (:meth:`Agent.act`) and to imagine (:meth:`Agent.imagine_returns`), in

@@ -177,6 +177,9 @@ class TrainConfig:
     adam_eps: float = _f(1e-7, "Adam epsilon (Dreamer: 1e-7).")
     grad_clip: float = _f(100.0, "Gradient-norm clip of each optimiser.")
     pretrain_updates: int = _f(0, "Authors' code only: world-model-only updates after prefill (theirs: 2000).")
+    frozen_model: str = _f("", "A diagnosis: the path of a checkpoint whose world model this run loads and keeps "
+                               "fixed, so that only the actor and the value learn (the behaviour learner on a given "
+                               "world model). Empty: the world model learns.")
     eval_every: int = _f(10_000, "Evaluate every N environment steps.")
     eval_episodes: int = _f(1, "Episodes per evaluation (paper: 1).")
     checkpoint_every: int = _f(1, "Write the resumable checkpoint every N collected episodes.")
@@ -459,6 +462,8 @@ def validate(cfg: Config) -> Config:
     if cfg.sac.log_std_min >= cfg.sac.log_std_max:
         raise ValueError(f"sac.log_std_min ({cfg.sac.log_std_min:g}) must be below sac.log_std_max "
                          f"({cfg.sac.log_std_max:g})")
+    if t.frozen_model and o.name in MODEL_FREE:
+        raise ValueError(f"train.frozen_model needs a world model; method {cfg.method!r} has none")
     if o.name in MODEL_FREE and t.seq_len != cfg.sac.frame_stack + 1:
         raise ValueError(f"train.seq_len ({t.seq_len}) must be sac.frame_stack + 1 ({cfg.sac.frame_stack + 1}) "
                          f"for {o.name}: a replay window is the stacked frames and the next one")

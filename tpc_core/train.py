@@ -122,6 +122,8 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
         env_probe = env_for(cfg, t.seed)
         agent = checkpoint.build(cfg, env_probe.action_dim)
         env_probe.close()
+        if t.frozen_model:  # a diagnosis: the behaviour learner on a given, fixed world model
+            checkpoint.load_frozen_model(agent, t.frozen_model)
         counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_time": 0.0, "next_eval": t.eval_every}
         card = TrainingCard.for_config(cfg)
         provenance = replay.directory / "provenance.json"  # episodes given in advance (world-model-only runs)

@@ -380,3 +380,26 @@ def test_the_live_table_extrapolates_each_running_runs_time_left_from_the_steps_
     table.update(a, {"state": "done"})
     assert table.eta(a) == "-" and " eta " in table.render().splitlines()[0]
     assert table.render().splitlines()[2].split()[-1] == "99h00m"  # b's row ends with its time left
+
+
+def test_the_retraining_sweep_names_every_run_of_the_study_set():
+    """sweeps/retrain.toml (issue 42): the set every claim reads, on the cpu preset at 100k env steps, each final
+    policy evaluated over 10 episodes, the competent preset's confirmation (TPC and Dreamer, 3 seeds) first."""
+    from tpc_core.sweep_file import load_sweep
+
+    sweep = load_sweep(Path(__file__).resolve().parent.parent / "sweeps" / "retrain.toml")
+    got = sorted((r.config.method, r.config.env.task, r.config.env.background,
+                  float(r.config.objective.scales.get("reward", 1.0)), r.config.train.seed) for r in sweep.runs)
+    want = []
+    for method, seeds in (("tpc", 3), ("dreamer", 3), ("spc", 1)):
+        want += [(method, "cartpole_swingup", "none", 1.0, s) for s in range(seeds)]
+    for method, scale, seeds in (("tpc", 1000.0, 3), ("dreamer", 1000.0, 3), ("dreamer", 1.0, 3), ("spc", 1000.0, 1)):
+        want += [(method, "cartpole_swingup", "video", scale, s) for s in range(seeds)]
+    for method, seeds in (("tpc", 3), ("dreamer", 3), ("spc", 1), ("tpc_separate_reward", 1)):
+        want += [(method, "cartpole_swingup", "random", 1.0, s) for s in range(seeds)]
+    want += [(m, "cheetah_run", "video", 100.0, 0) for m in ("tpc", "dreamer")]
+    assert got == sorted(want)
+    assert all(r.config.preset == "cpu" and r.config.train.steps == 100_000 for r in sweep.runs)
+    assert sweep.evaluate == 10 and len({r.name for r in sweep.runs}) == len(sweep.runs)
+    first = [(r.config.method, r.config.env.background) for r in sweep.runs[:6]]
+    assert first == [("tpc", "none"), ("dreamer", "none")] * 3

@@ -101,6 +101,7 @@ class TourData:
         self.catalog = catalog
         self.analysis = analysis or (claims_mod.ANALYSIS if own else missing)
         self.quality = quality or (claims_mod.PROBE_QUALITY if own else missing)
+        self.dial = claims_mod.dial.PROBES if own else missing  # the dial's probe reports (claim (g))
         self.evaluation = evaluation or RESULTS
         self._lock = threading.Lock()
         self._key: tuple | None = None
@@ -122,7 +123,8 @@ class TourData:
                 folder = self.catalog.checkpoint_dir
                 results = load_results(self.evaluation)
                 returns = claims_mod.returns_by_setting(folder, results)
-                rows = claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality, returns)
+                rows = claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality, returns,
+                                         self.dial)
                 # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
                 returns["ablations"] = claims_mod.final_returns(folder / "ablations", results, negatives="batch")
                 self._value = {"rows": rows, "returns": returns}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 from pathlib import Path
@@ -488,3 +489,65 @@ def test_reward_weight_pairs_come_from_the_evaluation_records(tmp_path):
     assert "| 90.0 +- 10.0 (n=2) | 0.70 +- 0.10 (n=2) | -0.75 +- 0.25 (n=2) | 0.20 +- 0.10 (n=2) |" in markdown([g])
     assert weight_groups(folder, results, {})[0].rows[0].effect("shift") is None  # none measured: no sentence
     assert "From lambda4" not in weight_groups(folder, results, {})[0].verdict()
+
+
+def _dial_report(rows: dict[str, tuple[str, float, float]], base_bg: float = 0.04, base_fg: float = 0.05) -> dict:
+    """A probe report as scripts/fit_probes.py writes it: ``rows`` = {checkpoint: (method, fg, bg)}."""
+    base = {"foreground": base_fg, "background": base_bg, "mse": base_bg, "foreground_fraction": 0.01, "frames": 10}
+    return {"baseline_in_view": base, "test_frames_in_view": 1.0, "checkpoints": {
+        name: {"method": m, "errors_in_view": {**base, "foreground": fg, "background": bg}, "baseline": base,
+               "state_r2": {"mlp": {"position[0]": 0.9, "position[1]": 0.7}}} for name, (m, fg, bg) in rows.items()}}
+
+
+def test_the_dial_claim_reads_the_probe_reports_along_the_dial(tmp_path):
+    """Claim (g) from three fake probe reports: TPC keeps the smooth background (bg error 0.3x the mean frame's at
+    p = 0) and drops the jumping one (0.95x at p = 1); a TPC that keeps it at p = 1 too does not hold; n/a without
+    both ends."""
+    from tpc_core.results import claims as cl
+    from tpc_core.results import dial
+
+    probes = tmp_path / "probes"
+    probes.mkdir()
+    for p, (tpc_bg, dreamer_bg) in {0.0: (0.012, 0.008), 0.5: (0.026, 0.01), 1.0: (0.038, 0.02)}.items():
+        doc = _dial_report({f"tpc_{dial.label(p)}.safetensors": ("tpc", 0.01, tpc_bg),
+                            f"dreamer_{dial.label(p)}.safetensors": ("dreamer", 0.02, dreamer_bg)})
+        dial.report_path(p, probes).write_text(json.dumps(doc))
+    points = dial.dial_points(dial.load_reports(probes), {"tpc_dial0.safetensors": {"shift": 0.9}})
+    by = {(pt.method, pt.p): pt for pt in points}
+    assert by[("tpc", 0.0)].bg_ratio == pytest.approx(0.3) and by[("tpc", 1.0)].bg_ratio == pytest.approx(0.95)
+    assert by[("tpc", 0.0)].fg_ratio == pytest.approx(0.2) and by[("tpc", 0.0)].state_r2 == pytest.approx(0.8)
+    assert by[("tpc", 0.0)].shift == 0.9 and by[("tpc", 0.5)].shift is None and by[("dreamer", 1.0)].n == 1
+    numbers, verdict = dial.claim(points)
+    assert verdict == "holds" and "tpc: p=0 bg 0.30, shift 0.90 (n=1)" in numbers and "dreamer: p=0 bg 0.20" in numbers
+    assert "| tpc | 0.5 | 0.65 | 0.20 | 0.80 | - | 1 |" in dial.markdown(points)
+    kept = [dataclasses.replace(pt, bg_ratio=0.4) if pt.method == "tpc" else pt for pt in points]
+    assert dial.claim(kept)[1] == "does not hold"
+    assert dial.claim([pt for pt in points if pt.p != 1.0])[1] == "n/a" and dial.claim([])[1] == "n/a"
+    def g(reports):
+        return next(r for r in cl.claims(tmp_path / "ck", tmp_path / "none.json", dial_probes=reports)
+                    if r[0].startswith("(g)"))
+
+    assert g(probes)[2] == "holds" and g(tmp_path / "no")[2] == "n/a"
+
+
+def test_the_dial_shift_is_measured_once_per_file(tmp_path):
+    """``measure_shifts``: a world model trained under the dial gets a shift between two draws of its own dial
+    (stamped with its sha256); it is not measured again while the file is the same; other backgrounds are
+    skipped."""
+    from tpc_core.results import dial
+
+    folder = tmp_path / "dial"
+    for name, env in (("tpc_dial100", {"background": "dial", "jump_p": 1.0}), ("tpc_none", {"background": "none"})):
+        cfg = make_config("debug", "tpc", env=env)
+        checkpoint.save(folder / f"{name}.safetensors", Agent(cfg, 1),
+                        {"method": "tpc", "background": env["background"]}, optimizer=False, half=True)
+    policy = checkpoint.save(tmp_path / "policy.safetensors", Agent(make_config("debug", "tpc"), 1),
+                             {"method": "tpc", "background": "none"}, optimizer=False, half=True)
+    out = tmp_path / "shifts.json"
+    first = dial.measure_shifts(folder, policy, out, episodes=2, progress=False)
+    assert set(first) == {"tpc_dial100.safetensors"} and first["tpc_dial100.safetensors"]["setting"] == "dial@1"
+    assert first["tpc_dial100.safetensors"]["shift"] > 0
+    stamp = out.stat().st_mtime_ns
+    assert dial.measure_shifts(folder, policy, out, episodes=2, progress=False) == first
+    assert out.stat().st_mtime_ns == stamp
+    assert dial.load_shifts(out, tmp_path / "elsewhere") == {}  # records only count for the files they measured

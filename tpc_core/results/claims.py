@@ -31,6 +31,9 @@ the background's, which covers ~99% of a frame; with whole-frame MSE no probe dr
 The cheetah_run rows (``checkpoints/cheetah/``, ``sweeps/cheetah.toml``; one seed per method) repeat (a) on the
 standard background and (b) on the corpus with both methods at the paper's lambda4 for that task, 100.
 
+Claim (g), the predictability dial, reads the probe reports of the dial's world models (``checkpoints/dial/``,
+:mod:`tpc_core.results.dial`): n/a until they exist.
+
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
 (``assets/evaluation.json``; the card's one-episode final evaluation where that file has no current entry),
 averaged over seeds (n = seeds); runs are the cards of
@@ -53,6 +56,7 @@ import numpy as np
 from ..analysis.probe_quality import scored_errors
 from ..checkpoint import CheckpointError, read_card
 from ..config import CLIP_BACKGROUNDS
+from . import dial
 from .blocks import rewrite_block
 from .evaluation import RESULTS, comparable, current, load_results, negatives_of
 
@@ -214,9 +218,11 @@ def returns_by_setting(folder: Path, results: dict[str, dict] | None = None
 
 
 def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None,
-           quality: Path = PROBE_QUALITY, returns: dict[str, dict] | None = None) -> list[tuple[str, str, str]]:
+           quality: Path = PROBE_QUALITY, returns: dict[str, dict] | None = None,
+           dial_probes: Path = dial.PROBES) -> list[tuple[str, str, str]]:
     """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing).
-    ``returns``: :func:`returns_by_setting` of ``folder`` where the caller has it already."""
+    ``returns``: :func:`returns_by_setting` of ``folder`` where the caller has it already; ``dial_probes``: the
+    folder of the dial's probe reports (claim (g), :mod:`tpc_core.results.dial`)."""
     returns = returns_by_setting(folder, results) if returns is None else returns
     runs, batch = returns["main"], returns["batch"]
     learned = (1 + MARGIN) * random_return
@@ -273,6 +279,10 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     rows.append((f"(b) cheetah_run corpus: TPC above Dreamer by >= 20%, both at the paper's lambda4 = "
                  f"{CHEETAH_VIDEO_REWARD:g}", text, _above(r)))
     rows.append(_generalises("(b) cheetah_run corpus", returns, "cheetah_r100", CHEETAH_VIDEO_REWARD))
+    points = dial.dial_points(dial.load_reports(dial_probes), dial.load_shifts(dial.SHIFTS, folder / "dial"))
+    rows.append((f"(g) dial: TPC's latent keeps a predictable background (p = 0: probe background error <= "
+                 f"{dial.KEEPS:g} x the mean frame's) and drops an unpredictable one (p = 1: >= {dial.DROPS:g} x)",
+                 *dial.claim(points)))
     return rows
 
 

@@ -68,8 +68,9 @@ STEPS: tuple[Step, ...] = (
     Step("theory", "Theory: what TPC may discard",
          "TPC maximises a lower bound on the mutual information between consecutive latents given the action. "
          "What an optimal TPC encoder discards is temporally unpredictable, so it cannot help predict future "
-         "rewards either (paper sec. 3.2): it is provably irrelevant to the task.",
-         (), "curves", "Open the learning curves and the bound (Learning curves)"),
+         "rewards either (paper sec. 3.2): it is provably irrelevant to the task. A predictable distractor "
+         "may be kept: measured along a dial from a smooth video to a random frame per step.",
+         (), "curves", "Open the dial's probes, else the learning curves and the bound"),
 )
 STEP_KEYS = tuple(s.key for s in STEPS)
 TITLES = {s.key: f"{s.key}) {s.title}" if s.key != "theory" else s.title for s in STEPS}
@@ -116,7 +117,8 @@ class TourData:
         return tuple((i.path, i.env_steps, i.eval_returns) for i in infos) + (stamp,)
 
     def get(self) -> dict[str, Any]:
-        """``{"rows": [(claim, numbers, verdict)], "returns": {name: {(method, background): [(ret, n)]}}}``."""
+        """``{"rows": [(claim, numbers, verdict)], "returns": {name: {(method, background): [(ret, n)]}},
+        "dial": [DialPoint]}`` (the dial's points: :mod:`tpc_core.results.dial`)."""
         key = self._signature()
         with self._lock:
             if key != self._key:
@@ -127,7 +129,9 @@ class TourData:
                                          self.dial)
                 # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
                 returns["ablations"] = claims_mod.final_returns(folder / "ablations", results, negatives="batch")
-                self._value = {"rows": rows, "returns": returns}
+                dial = claims_mod.dial
+                points = dial.dial_points(dial.load_reports(self.dial), dial.load_shifts(dial.SHIFTS, folder / "dial"))
+                self._value = {"rows": rows, "returns": returns, "dial": points}
                 self._key = key
             return self._value
 
@@ -313,7 +317,46 @@ def theory_paths(infos: Sequence[CheckpointInfo], catalog: Catalog) -> list[str]
     return [i.path for i in picked]
 
 
+def dial_figure(points: Sequence[Any]) -> go.Figure:
+    """Along the dial: each method's probe background error over the mean frame's, and its shift, against p."""
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=1, cols=2, subplot_titles=("probe background error / mean frame's",
+                                                        "latent shift under another draw of the dial"))
+    for method in dict.fromkeys(pt.method for pt in points):
+        mine = sorted((pt for pt in points if pt.method == method), key=lambda pt: pt.p)
+        fig.add_trace(go.Scatter(x=[pt.p for pt in mine], y=[pt.bg_ratio for pt in mine], name=method,
+                                 mode="lines+markers", legendgroup=method,
+                                 text=[f"n={pt.n}" for pt in mine]), row=1, col=1)
+        shifted = [pt for pt in mine if pt.shift is not None]
+        if shifted:
+            fig.add_trace(go.Scatter(x=[pt.p for pt in shifted], y=[pt.shift for pt in shifted], name=method,
+                                     mode="lines+markers", legendgroup=method, showlegend=False), row=1, col=2)
+    dial = claims_mod.dial
+    fig.add_hline(y=dial.KEEPS, line_dash="dot", row=1, col=1, annotation_text=f"kept (<= {dial.KEEPS:g})")
+    fig.add_hline(y=dial.DROPS, line_dash="dot", row=1, col=1, annotation_text=f"dropped (>= {dial.DROPS:g})")
+    fig.update_xaxes(title_text="jump probability p (0: a smooth video, 1: a random frame each step)")
+    fig.update_layout(title="the predictability dial: what each latent keeps of the background")
+    return _style(fig, 420)
+
+
+def _dial_paths(infos: Sequence[CheckpointInfo], p: float = 0.0) -> list[str]:
+    """The dial's world models at jump probability ``p`` (``checkpoints/dial/``), TPC, SPC, Dreamer first."""
+    name = claims_mod.dial.label(p)
+    order = {"tpc": 0, "spc": 1, "dreamer": 2}
+    picked = [i for i in infos if i.name.startswith("dial/") and f"_{name}_" in i.name]
+    return [i.path for i in sorted(picked, key=lambda i: (not i.world_model_only, order.get(i.method, 3), i.name))][:3]
+
+
 def _figure_theory(data: dict, infos: Sequence[CheckpointInfo], probes: Callable, catalog: Catalog) -> Shown:
+    points = data.get("dial") or []
+    if any(pt.method == "tpc" for pt in points):  # the theory itself, measured: the predictability dial
+        return Shown(dial_figure(points), None,
+                     "A background that advances smoothly (p = 0) is as predictable as the agent: TPC may keep it. "
+                     "One that jumps to a random frame every step (p = 1) it must drop (paper sec. 3.2). World "
+                     "models trained model-only on one shared set of episodes re-rendered at each p "
+                     "(`sweeps/dial.toml`); the probes of `scripts/fit_probes.py --loss balanced`.",
+                     verdict_markdown(data["rows"], ("(g)",)))
     paths = theory_paths(infos, catalog)
     if not paths:
         raise AppError("no listed TPC checkpoint recorded its InfoNCE terms over training (cards before version "
@@ -391,6 +434,9 @@ def settings(catalog: Catalog, key: Any) -> dict[str, Any]:
                            f"`{pick.name}`, " + ("a world model trained on given episodes, whose actor never "
                                                  "trained." if pick.world_model_only else "trained on another "
                                                  "background."))
+    elif _dial_paths(infos):  # the dial's models at p = 0, in the Probes tab under that background
+        out.update({"tab": "probes", "probes-checkpoints": _dial_paths(infos), "probes-background": "dial@0",
+                    "probes-seed": 0, "probes-steps": TOUR_PROBE_STEPS})
     else:
         paths = theory_paths(infos, catalog)
         if not paths:

@@ -317,3 +317,34 @@ def test_a_step_opens_the_best_evaluated_checkpoint_of_its_setting(folder, tmp_p
     assert tour._pick([a, b, wm], "tpc", results=results).name == "a"  # a's many-episode evaluation
     stale = {key_of(paths[0]): {"sha256": "0" * 64, "mean": 300.0}}  # an evaluation of another file
     assert tour._pick([a, b, wm], "tpc", results=stale).name == "b"
+
+
+def test_the_theory_step_shows_the_dial_once_it_is_measured(folder, tmp_path):
+    """With the dial's world models listed and their probe reports written, the theory step draws what each latent
+    keeps along the dial, gives claim (g) as its verdict, and its button opens those models in the Probes tab under
+    the smooth video (dial@0)."""
+    from tpc_core.results import dial
+
+    root = tmp_path / "checkpoints"
+    (root / "dial").mkdir(parents=True)
+    shutil.copy2(folder / "debug_tpc.safetensors", root / "debug_tpc.safetensors")
+    model = root / "dial" / "tpc_cartpole_dial0_wm_s0.safetensors"
+    shutil.copy2(folder / "debug_tpc.safetensors", model)
+    reports = tmp_path / "probes"
+    reports.mkdir()
+    base = {"foreground": 0.05, "background": 0.04, "mse": 0.04, "foreground_fraction": 0.01, "frames": 10}
+    for p, bg in ((0.0, 0.01), (0.5, 0.03), (1.0, 0.039)):
+        row = {"method": "tpc", "errors_in_view": {**base, "foreground": 0.01, "background": bg}, "baseline": base}
+        dial.report_path(p, reports).write_text(json.dumps({"baseline_in_view": base, "checkpoints": {
+            f"tpc_{dial.label(p)}.safetensors": row}}))
+    catalog = Catalog(root)
+    ctx = AppContext(catalog, Session(catalog), TrainJobs(tmp_path / "runs", catalog))
+    ctx.tour_data.dial = reports
+    plot, image, caption, verdict, status = h.tour_step(ctx, "theory")
+    assert status == "" and plot["visible"] and not image["visible"]
+    fig = plot["value"]
+    assert [list(t.y) for t in fig.data if t.name == "tpc"][0] == pytest.approx([0.25, 0.75, 0.975])
+    assert "**holds** · (g) dial" in verdict and "sweeps/dial.toml" in caption
+    values = h.tour_settings(ctx, "theory")
+    assert values["tab"] == "probes" and values["probes-background"] == "dial@0"
+    assert values["probes-checkpoints"] == [str(model)]

@@ -73,7 +73,7 @@ def _ship(folder: Path, name: str, method: str, background: str, final: float, r
           provenance: dict | None = None, negatives: str = "step", clips: str | None = None,
           task: str = "cartpole_swingup") -> None:
     cfg = make_config("debug", method)
-    agent = Agent(cfg, 1)
+    agent = checkpoint.build(cfg, 1)  # a world-model agent, or CURL's and DBC's SAC agent
     objective = {"name": cfg.objective.name, "scales": {"reward": reward}, "negatives": negatives}
     config = {"objective": objective, **({"env": {"clips": clips}} if clips else {})}
     card = {"method": method, "task": task, "background": background, "seed": 0,
@@ -252,6 +252,8 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
     _ship(ckpts / "random_online", "spc_r", "spc", "random", 80.0, **corpus)
     _ship(ckpts / "random_online", "dreamer_r", "dreamer", "random", 70.0, **corpus)
     _ship(ckpts / "random_online", "sep_r", "tpc_separate_reward", "random", 60.0, **corpus)
+    _ship(ckpts / "baselines", "dbc_v", "dbc", "video", 60.0, **corpus)  # model-free: no lambda4
+    _ship(ckpts / "baselines", "curl_v", "curl", "video", 150.0, **corpus)
     tpc_v = ckpts / "video_natural" / "tpc_v.safetensors"
     results = {ev.key_of(tpc_v): {"sha256": ev.checkpoint_hash(tpc_v), "mean": 200.0, "episodes": 10,
                                   "split": "test", "splits": {"test": {"mean": 200.0, "returns": [200.0] * 10},
@@ -282,6 +284,11 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
     f = next(v for c, v in rows.items() if c.startswith("(f)"))
     assert f == ("tpc_separate_reward 60.0 (n=1, 1 episode each); tpc 150.0 (n=1, 1 episode each)", "does not hold")
     assert cl.online_probe_claim(tmp_path / "missing.json")[1] == "n/a"
+    # (h) the model-free baselines under natural video, against TPC at the paper's weight: DBC below the learning
+    # line (60 < 87.6) where TPC learns (200); TPC / CURL = 200 / 150 >= 1.2
+    h = [v for c, v in rows.items() if c.startswith("(h)")]
+    assert h[0] == ("tpc 200.0 (n=1, 10 episodes each); dbc 60.0 (n=1, 1 episode each); ratio 3.33", "holds")
+    assert h[1] == ("tpc 200.0 (n=1, 10 episodes each); curl 150.0 (n=1, 1 episode each); ratio 1.33", "holds")
     # reports that keep the errors over the frames that show the cart are read there
     doc = json.loads(quality.read_text())
     doc["baseline_in_view"] = {"foreground": 0.07, "background": 0.06}

@@ -31,7 +31,9 @@ the background's, which covers ~99% of a frame; with whole-frame MSE no probe dr
 The cheetah_run rows (``checkpoints/cheetah/``, ``sweeps/cheetah.toml``; one seed per method) repeat (a) on the
 standard background and (b) on the corpus with both methods at the paper's lambda4 for that task, 100.
 
-Claim (g), the predictability dial, reads the probe reports of the dial's world models (``checkpoints/dial/``,
+Claims (h) compare TPC at lambda4 = 1000 on the corpus with the model-free baselines there (``checkpoints/
+baselines/``, ``sweeps/baselines.toml``): DBC below the learning line where TPC is above it, TPC above CURL by
+20%. Claim (g), the predictability dial, reads the probe reports of the dial's world models (``checkpoints/dial/``,
 :mod:`tpc_core.results.dial`): n/a until they exist.
 
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
@@ -272,6 +274,19 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     rows.append((f"(f) random: TPC with the reward learned on detached codes above {learned:.0f}",
                  f"tpc_separate_reward {_stat(separate)}; tpc {_stat(online.get(('tpc', 'random')))}",
                  "n/a" if not separate else "holds" if _mean(separate) >= learned else "does not hold"))
+    # (h) the paper's other baselines under natural video (sec. 5, appendix): DBC "fails to work on all six tasks",
+    # TPC beats CURL on 3 of 6; both model-free, trained without lambda4, against TPC at the paper's weight
+    tpc_r = returns["corpus_r1000"].get(("tpc", "video"))
+    for other in ("dbc", "curl"):
+        text, r = _ratio_claim({**corpus, ("tpc", "video"): tpc_r or []}, "video", "tpc", other)
+        if other == "dbc":
+            dbc = corpus.get(("dbc", "video"))
+            verdict = ("n/a" if not dbc or not tpc_r else "holds" if _mean(dbc) < learned <= _mean(tpc_r)
+                       else "does not hold")
+            rows.append((f"(h) corpus: DBC fails under natural video (below {learned:.0f}) where TPC at lambda4 = "
+                         f"{PAPER_VIDEO_REWARD:g} learns", text, verdict))
+        else:
+            rows.append((f"(h) corpus: TPC at lambda4 = {PAPER_VIDEO_REWARD:g} above CURL by >= 20%", text, _above(r)))
     # cheetah_run: the same claims (a) and (b) on a second task, one seed per method
     text, r = _ratio_claim(returns["cheetah"], "none", "tpc", "dreamer")
     rows.append(("(a) cheetah_run: TPC within 20% of Dreamer", text, _level(r)))

@@ -45,13 +45,14 @@ SEED = 10_000
 
 
 #: Sub-folders of checkpoints/ whose runs claims.py compares (besides the top level).
-COMPARED = ("seeds", "negbatch", "video_natural", "random_online", "cheetah")
+COMPARED = ("seeds", "negbatch", "video_natural", "random_online", "cheetah", "baselines")
 
 
 def comparable(folder: Path) -> list[Path]:
     """The checkpoints claims.py compares: ``folder/*.safetensors`` and those of its :data:`COMPARED`
     subfolders (``negbatch/``: TPC and SPC with ``--objective.negatives batch``; ``video_natural/`` and
-    ``random_online/``: trained on the natural-video corpus; ``cheetah/``: cheetah_run)."""
+    ``random_online/``: trained on the natural-video corpus; ``cheetah/``: cheetah_run; ``baselines/``: CURL, DBC
+    and CVRL, ``sweeps/baselines.toml``)."""
     found = [p for sub in (".", *COMPARED) for p in (folder / sub).glob("*.safetensors")]
     return sorted(p for p in found if ".probe-" not in p.name)
 

@@ -134,6 +134,10 @@ def test_a_frozen_world_model_stays_fixed_while_the_behaviour_learns(tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(after.actor.parameters(), fresh.actor.parameters(), strict=True))
     lines = [json.loads(x) for x in (tmp_path / "frozen" / "metrics.jsonl").read_text().splitlines()]
     assert any("loss/actor" in x for x in lines) and not any("grad_norm/model" in x for x in lines)
+    longer = make_config("debug", "tpc", train={"steps": 160, "device": "cpu", "frozen_model": str(source), "seed": 1})
+    assert train(longer, tmp_path / "frozen", progress=False, tensorboard=False).env_steps == 160  # it resumes
+    resumed = load_agent(tmp_path / "frozen" / CHECKPOINT)
+    assert all(torch.equal(v, resumed.wm.state_dict()[k]) for k, v in before.wm.state_dict().items())
     for changes, message in [({"method": "dreamer"}, "a tpc model of"), ({"model": {"units": 8}}, "differs from"),
                              ({"env": {"task": "cartpole_swingup"}}, "a tpc model of cartpole_balance")]:
         method = changes.pop("method", "tpc")

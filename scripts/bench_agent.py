@@ -9,6 +9,7 @@
     python scripts/bench_agent.py --methods tpc --precisions auto --shapes 32x32 64x16   # batch shapes
     python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
     python scripts/bench_agent.py --methods curl dbc --precisions fp32 --shapes 64x4 128x4  # the SAC baselines
+    python scripts/bench_agent.py --screen sweeps/competent_screen.toml --repeats 5   # each candidate's update
 
 Prints the CPU (model, SIMD flags, whether bf16 is native), this machine's measured matmul rate per dtype,
 then per row: seconds per update (world model alone, full update), updates/s, the FLOPs of one update (torch's
@@ -139,6 +140,34 @@ def time_acting(preset: str, method: str, steps: int) -> float:
     return steps / (time.perf_counter() - tick)
 
 
+def screen(path: str, methods: list[str], rounds: int) -> None:
+    """Seconds per full update of each candidate of a screen sweep (its seed-0 run of each method, the config
+    it trains with), built once and timed in interleaved rounds (the median), against its ``base`` run: what a
+    candidate costs in wall time."""
+    from tpc_core.sweep_file import load_sweep
+
+    print(f"{'method':10s} {'candidate':12s} {'precision':10s} {'full s':>7s} {'vs base':>7s}")
+    for method in methods:
+        runs = [r for r in load_sweep(path).runs if r.config.method == method and r.config.train.seed == 0]
+        built = {}
+        for run in runs:
+            torch.manual_seed(0)
+            agent = checkpoint.build(run.config, 1)
+            batch = fake_batch(run.config, 1)
+            for _ in range(2):  # warm-up
+                agent.train_step(batch)
+            built[run.name.rsplit(f"_{method}_", 1)[0]] = (agent, batch)
+        times: dict[str, list[float]] = {k: [] for k in built}
+        for _ in range(rounds):
+            for name, (agent, batch) in built.items():
+                times[name].append(time_update(agent, batch, 1)[1])
+        median = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+        base = median.get("base")
+        for name, t in median.items():
+            ratio = f"{t / base:6.2f}x" if base else "      -"
+            print(f"{method:10s} {name:12s} {built[name][0].precision.name:10s} {t:7.3f} {ratio}", flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="cpu")
@@ -158,8 +187,13 @@ def main() -> None:
                         "warm-up column then includes the compile time.")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="Print the N ops with the most self CPU time (torch.profiler) for each row.")
+    p.add_argument("--screen", default=None, metavar="SWEEP",
+                   help="Instead: each candidate of a screen sweep (its seed-0 run per method) against its base run.")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    if args.screen:
+        print(f"cpu: {cpu_info().describe()}; threads {torch.get_num_threads()}")
+        return screen(args.screen, args.methods, args.repeats)
     info = cpu_info()
     peaks = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
     print(f"cpu: {info.describe()}; native bf16: {'yes' if info.native_bf16 else 'no'}")

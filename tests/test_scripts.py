@@ -350,6 +350,23 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
     assert all(float(r[9]) > 0 and float(r[10]) > 0 and r[11].endswith("%") for r in rows)
 
 
+def test_bench_agent_times_each_screen_candidate_against_its_base(scripts, capsys, monkeypatch, tmp_path):
+    """``--screen``: one row per candidate of the sweep's seed-0 runs of each method, the base at 1.00x."""
+    bench = scripts("bench_agent")
+    sweep = tmp_path / "screen.toml"
+    sweep.write_text('[sweep]\nruns_dir = "runs/x"\n[defaults]\npreset = "debug"\nsteps = 100\n'
+                     '"train.device" = "cpu"\n'
+                     '[[run]]\nname = "base_tpc_s0"\nmethod = "tpc"\nseed = 0\n'
+                     '[[run]]\nname = "trunc_tpc_s0"\nmethod = "tpc"\nseed = 0\n"model.actor_dist" = "trunc_normal"\n'
+                     '[[run]]\nname = "trunc_tpc_s1"\nmethod = "tpc"\nseed = 1\n"model.actor_dist" = "trunc_normal"\n')
+    monkeypatch.setattr("sys.argv", ["bench_agent.py", "--screen", str(sweep), "--methods", "tpc", "--repeats", "3",
+                                     "--threads", "1"])
+    bench.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("tpc ")]
+    assert [r[1] for r in rows] == ["base", "trunc"] and rows[0][-1] == "1.00x"
+    assert float(rows[1][3]) > 0 and rows[1][-1].endswith("x")
+
+
 @pytest.mark.slow
 def test_bench_revisions_times_another_commit_beside_this_checkout_and_removes_its_worktree(scripts, capsys,
                                                                                               monkeypatch):

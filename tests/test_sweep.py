@@ -403,3 +403,18 @@ def test_the_retraining_sweep_names_every_run_of_the_study_set():
     assert sweep.evaluate == 10 and len({r.name for r in sweep.runs}) == len(sweep.runs)
     first = [(r.config.method, r.config.env.background) for r in sweep.runs[:6]]
     assert first == [("tpc", "none"), ("dreamer", "none")] * 3
+
+
+def test_the_confirmation_runs_are_the_retraining_sweeps_own():
+    """sweeps/competent_confirm.toml shares its folders with sweeps/retrain.toml: every run named in both trains
+    the same config (what resuming a run folder checks), so that a run finished by one counts in the other."""
+    from tpc_core.sweep_file import load_sweep
+
+    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    confirm, retrain = load_sweep(sweeps / "competent_confirm.toml"), load_sweep(sweeps / "retrain.toml")
+    assert (confirm.runs_dir, confirm.export_dir) == (retrain.runs_dir, retrain.export_dir)
+    theirs = {r.name: r for r in retrain.runs}
+    shared = [r for r in confirm.runs if r.name in theirs]
+    assert len(shared) == 7 and [r.name for r in confirm.runs if r.name not in theirs] == ["tpc_cheetah_none_s0"]
+    for run in shared:
+        assert run.config == theirs[run.name].config and run.out == theirs[run.name].out, run.name

@@ -501,8 +501,8 @@ def tour_step(ctx: AppContext, key: Any, progress: Any = None) -> tuple[Any, Any
     if say is not None:
         say("computing the figure")
 
-    def probe_grid(paths: list[str]) -> tuple[Any, str]:  # the Probes tab's figure; errors stay AppErrors
-        return probes.__wrapped__(ctx, paths, "random", 0, tour.TOUR_PROBE_STEPS, progress)
+    def probe_grid(paths: list[str], background: str = "random") -> tuple[Any, str]:  # the Probes tab's figure
+        return probes.__wrapped__(ctx, paths, background, 0, tour.TOUR_PROBE_STEPS, progress)  # AppErrors stay
 
     shown = tour.show(ctx.catalog, ctx.tour_data, key, probe_grid)
     plot = gr.update(value=shown.figure, visible=True) if shown.figure is not None else gr.update(visible=False)

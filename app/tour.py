@@ -230,7 +230,7 @@ def _random_trio(infos: Sequence[CheckpointInfo]) -> list[str]:
 
 @dataclass
 class Shown:
-    """What a step shows: a Plotly figure or an image, a status line under it, and the verdict."""
+    """What a step shows: a Plotly figure, an image or both (the dial), a status line under it, the verdict."""
 
     figure: go.Figure | None
     image: np.ndarray | None
@@ -348,14 +348,29 @@ def _dial_paths(infos: Sequence[CheckpointInfo], p: float = 0.0) -> list[str]:
     return [i.path for i in sorted(picked, key=lambda i: (not i.world_model_only, order.get(i.method, 3), i.name))][:3]
 
 
+def dial_rows(infos: Sequence[CheckpointInfo], probes: Callable) -> np.ndarray | None:
+    """The Probes tab's grid (truth, then each method's reconstruction) of the dial's models at each p, under
+    their own ``dial@p``, stacked from p = 0 down; None where no dial model is listed."""
+    grids = [probes(paths, f"dial@{p:g}")[0] for p in claims_mod.dial.DIAL_PS if (paths := _dial_paths(infos, p))]
+    if not grids:
+        return None
+    width = max(g.shape[1] for g in grids)
+    gap = np.full((6, width, 3), 255, np.uint8)
+    padded = [np.pad(g, ((0, 0), (0, width - g.shape[1]), (0, 0)), constant_values=255) for g in grids]
+    return np.concatenate([x for g in padded for x in (g, gap)][:-1])
+
+
 def _figure_theory(data: dict, infos: Sequence[CheckpointInfo], probes: Callable, catalog: Catalog) -> Shown:
     points = data.get("dial") or []
     if any(pt.method == "tpc" for pt in points):  # the theory itself, measured: the predictability dial
-        return Shown(dial_figure(points), None,
+        return Shown(dial_figure(points), dial_rows(infos, probes),
                      "A background that advances smoothly (p = 0) is as predictable as the agent: TPC may keep it. "
                      "One that jumps to a random frame every step (p = 1) it must drop (paper sec. 3.2). World "
                      "models trained model-only on one shared set of episodes re-rendered at each p "
-                     "(`sweeps/dial.toml`); the probes of `scripts/fit_probes.py --loss balanced`.",
+                     "(`sweeps/dial.toml`); the probes of `scripts/fit_probes.py --loss balanced`. Below the "
+                     "figure, from the top: p = " + ", ".join(f"{p:g}" for p in claims_mod.dial.DIAL_PS
+                                                             if _dial_paths(infos, p)) +
+                     ", each a row of truth and each method's probe reconstruction.",
                      verdict_markdown(data["rows"], ("(g)",)))
     paths = theory_paths(infos, catalog)
     if not paths:

@@ -321,8 +321,8 @@ def test_a_step_opens_the_best_evaluated_checkpoint_of_its_setting(folder, tmp_p
 
 def test_the_theory_step_shows_the_dial_once_it_is_measured(folder, tmp_path):
     """With the dial's world models listed and their probe reports written, the theory step draws what each latent
-    keeps along the dial, gives claim (g) as its verdict, and its button opens those models in the Probes tab under
-    the smooth video (dial@0)."""
+    keeps along the dial with the probe reconstructions of the models at each p under their own dial, gives claim
+    (g) as its verdict, and its button opens those models in the Probes tab under the smooth video (dial@0)."""
     from tpc_core.results import dial
 
     root = tmp_path / "checkpoints"
@@ -341,7 +341,8 @@ def test_the_theory_step_shows_the_dial_once_it_is_measured(folder, tmp_path):
     ctx = AppContext(catalog, Session(catalog), TrainJobs(tmp_path / "runs", catalog))
     ctx.tour_data.dial = reports
     plot, image, caption, verdict, status = h.tour_step(ctx, "theory")
-    assert status == "" and plot["visible"] and not image["visible"]
+    assert status == "" and plot["visible"] and image["visible"]  # the figure, and the reconstructions below it
+    assert image["value"].ndim == 3 and "from the top: p = 0, each a row of truth" in caption
     fig = plot["value"]
     assert [list(t.y) for t in fig.data if t.name == "tpc"][0] == pytest.approx([0.25, 0.75, 0.975])
     assert "**holds** · (g) dial" in verdict and "sweeps/dial.toml" in caption

@@ -125,12 +125,11 @@ class TourData:
                 folder = self.catalog.checkpoint_dir
                 results = load_results(self.evaluation)
                 returns = claims_mod.returns_by_setting(folder, results)
+                points = claims_mod.dial_points_of(folder, self.dial)
                 rows = claims_mod.claims(folder, self.analysis, RANDOM_RETURN, results, self.quality, returns,
-                                         self.dial)
+                                         self.dial, points)
                 # sweeps/ablations.toml: TPC without SPC, beside the ablations the claims leave out
                 returns["ablations"] = claims_mod.final_returns(folder / "ablations", results, negatives="batch")
-                dial = claims_mod.dial
-                points = dial.dial_points(dial.load_reports(self.dial), dial.load_shifts(dial.SHIFTS, folder / "dial"))
                 self._value = {"rows": rows, "returns": returns, "dial": points}
                 self._key = key
             return self._value

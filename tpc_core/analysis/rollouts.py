@@ -129,6 +129,22 @@ def rerender(env_cfg: EnvConfig, physics: np.ndarray, background: str, split: st
     return frames, masks
 
 
+def shift_under_redraw(agent: Agent, env_cfg: EnvConfig, physics: np.ndarray, actions: np.ndarray,
+                       background: str, split: str, seed: int, reference: np.ndarray | None = None) -> float:
+    """How far ``agent``'s features ``[s_t, h_t]`` move when the same states ``physics (N, T, S)`` (reached by
+    ``actions``) are rendered under another draw of ``background`` (seed ``seed + 1``), relative to how far
+    apart different states lie (:func:`~tpc_core.analysis.latents.background_sensitivity`'s ratio; 0 = ignores
+    the background). The reference is ``reference`` (features already filtered, e.g. of the rollout itself),
+    else a render under ``seed``."""
+    from .latents import background_sensitivity
+
+    def feat(s: int) -> np.ndarray:
+        return filter_frames(agent, rerender(env_cfg, physics, background, split, s)[0], actions).feat()
+
+    ref = feat(seed) if reference is None else reference
+    return float(background_sensitivity(ref, feat(seed + 1), seed=seed).ratio)
+
+
 def obs_inputs(agent: Agent, frames: np.ndarray, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Conv embeddings ``(..., E)`` and posterior inputs ``(..., X)`` (the code E(o_t) for a deterministic
     posterior, the embedding for a stochastic one) of uint8 frames ``(..., H, W, 3)``."""

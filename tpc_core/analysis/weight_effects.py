@@ -24,8 +24,7 @@ import torch
 
 from ..agent import Agent
 from ..config import CLIP_BACKGROUNDS, EnvConfig
-from .latents import background_sensitivity
-from .rollouts import collect_rollouts, filter_frames, rerender
+from .rollouts import collect_rollouts, shift_under_redraw
 from .state_probe import r2_scores, state_probe_r2, state_targets
 
 #: Episodes measured per checkpoint, and how many of them (the last) score the state probe fitted on the others.
@@ -62,10 +61,8 @@ def weight_effects(agent: Agent, env_cfg: EnvConfig, episodes: int = EPISODES, s
     split = "test" if background in CLIP_BACKGROUNDS else "train"
     rollout = collect_rollouts(agent, env_cfg, episodes, split=split, seed=seed, progress=progress)
     other = "video" if background == "none" else rollout.background  # the setting, e.g. dial@0.5
-    feat = rollout.latents.feat()
-    frames, _ = rerender(env_cfg, rollout.physics, other, split, seed + 1)  # other clips, starts and noise
-    switched = filter_frames(agent, frames, rollout.actions).feat()
-    shift = background_sensitivity(feat, switched, seed=seed).ratio
+    feat = rollout.latents.feat()  # against other clips, starts and noise (seed + 1)
+    shift = shift_under_redraw(agent, env_cfg, rollout.physics, rollout.actions, other, split, seed, reference=feat)
     with torch.no_grad():
         x = torch.as_tensor(feat.reshape(-1, feat.shape[-1]), dtype=torch.float32, device=agent.device)
         predicted = agent.wm.reward_mean(x).float().cpu().numpy().reshape(-1, 1)

@@ -219,12 +219,19 @@ def returns_by_setting(folder: Path, results: dict[str, dict] | None = None
     return {name: final_returns(folder, results, **kw) for name, kw in SETTINGS.items()}
 
 
+def dial_points_of(folder: Path, dial_probes: Path = dial.PROBES) -> list[dial.DialPoint]:
+    """The dial's points (claim (g)) from its probe reports and the shifts of ``folder / "dial"``'s models."""
+    return dial.dial_points(dial.load_reports(dial_probes), dial.load_shifts(dial.SHIFTS, folder / "dial"))
+
+
 def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: dict[str, dict] | None = None,
            quality: Path = PROBE_QUALITY, returns: dict[str, dict] | None = None,
-           dial_probes: Path = dial.PROBES) -> list[tuple[str, str, str]]:
+           dial_probes: Path = dial.PROBES, points: list[dial.DialPoint] | None = None
+           ) -> list[tuple[str, str, str]]:
     """``[(claim, numbers, verdict)]``; the verdict is "holds", "does not hold" or "n/a" (runs missing).
     ``returns``: :func:`returns_by_setting` of ``folder`` where the caller has it already; ``dial_probes``: the
-    folder of the dial's probe reports (claim (g), :mod:`tpc_core.results.dial`)."""
+    folder of the dial's probe reports (claim (g), :mod:`tpc_core.results.dial`); ``points``: the dial's points
+    (:func:`dial_points_of` of ``folder``) where the caller has them already."""
     returns = returns_by_setting(folder, results) if returns is None else returns
     runs, batch = returns["main"], returns["batch"]
     learned = (1 + MARGIN) * random_return
@@ -294,7 +301,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
     rows.append((f"(b) cheetah_run corpus: TPC above Dreamer by >= 20%, both at the paper's lambda4 = "
                  f"{CHEETAH_VIDEO_REWARD:g}", text, _above(r)))
     rows.append(_generalises("(b) cheetah_run corpus", returns, "cheetah_r100", CHEETAH_VIDEO_REWARD))
-    points = dial.dial_points(dial.load_reports(dial_probes), dial.load_shifts(dial.SHIFTS, folder / "dial"))
+    points = dial_points_of(folder, dial_probes) if points is None else points
     rows.append((f"(g) dial: TPC's latent keeps a predictable background (p = 0: probe background error <= "
                  f"{dial.KEEPS:g} x the mean frame's) and drops an unpredictable one (p = 1: >= {dial.DROPS:g} x)",
                  *dial.claim(points)))

@@ -135,8 +135,7 @@ def measure_shifts(folder: Path = FOLDER, policy: Path = POLICY, out: Path = SHI
     ``policy``'s episodes on the standard background, re-rendered under two draws of the model's own dial."""
     import dataclasses
 
-    from ..analysis.latents import background_sensitivity
-    from ..analysis.rollouts import collect_rollouts, filter_frames, rerender
+    from ..analysis.rollouts import collect_rollouts, shift_under_redraw
     from ..checkpoint import RUN, load_agent, read_card
 
     stored = load_shifts(out, folder)
@@ -158,9 +157,8 @@ def measure_shifts(folder: Path = FOLDER, policy: Path = POLICY, out: Path = SHI
         if key not in rollouts:
             rollouts[key] = collect_rollouts(actor, env_cfg, episodes, background="none", seed=seed)
         ref = rollouts[key]
-        feats = [filter_frames(agent, rerender(env_cfg, ref.physics, setting, "test", s)[0], ref.actions).feat()
-                 for s in (seed, seed + 1)]
-        stored[path.name] = {"shift": background_sensitivity(*feats, seed=seed).ratio, "setting": setting,
+        shift = shift_under_redraw(agent, env_cfg, ref.physics, ref.actions, setting, "test", seed)
+        stored[path.name] = {"shift": shift, "setting": setting,
                              "episodes": episodes, "policy": policy.name, "sha256": checkpoint_hash(path)}
         write_text(out, json.dumps(stored, indent=1, sort_keys=True) + "\n")
     return stored

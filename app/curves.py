@@ -21,7 +21,7 @@ from app.catalog import AppError, Catalog, CheckpointInfo
 from app.figures import METHOD_COLORS, _style
 from tpc_core.card import TrainingCard
 from tpc_core.config import setting
-from tpc_core.results.curves import NOT_SETTING, published_dreamer
+from tpc_core.results.curves import NOT_SETTING, differences, published_dreamer
 
 MAX_CURVES = 8  # checkpoints per request
 
@@ -75,11 +75,15 @@ def groups(catalog: Catalog, infos: Sequence[CheckpointInfo]) -> tuple[list[Grou
             label = f"{info.method} · bg {info.background} · λ4={info.reward_scale:g} · {info.preset}"
             found[key] = Group(label, info.method, [])
         found[key].infos.append(info)
-    labels = [g.label for g in found.values()]
-    for g in found.values():  # two settings with the same headline: name their first checkpoint too
+    headlines = [g.label for g in found.values()]
+    for headline in set(headlines):  # settings with the same headline: name the fields they differ in
+        same = [(k, g) for k, g in found.items() if g.label == headline]
+        if len(same) > 1:
+            told = differences([json.loads(k) if k.startswith("{") else {} for k, _ in same], most=3)
+            for (_, g), diff in zip(same, told, strict=True):
+                g.label += f" ({diff or g.infos[0].name})"
+    for g in found.values():
         n = len(g.infos)
-        if labels.count(g.label) > 1:
-            g.label += f" ({g.infos[0].name})"
         g.label += f" (n={n} seed{'s' if n > 1 else ''})"
     return list(found.values()), skipped
 

@@ -139,6 +139,27 @@ def test_learning_curves_say_what_they_cannot_draw(ctx, folder):
         blank.unlink()
 
 
+def test_learning_curves_name_what_tells_two_presets_apart(ctx, folder):
+    """The same method, background and preset name before and after a preset change: the legend says which
+    fields differ, so the old and the new preset can stand side by side."""
+    card = checkpoint.read_card(folder / "debug_tpc.safetensors")
+    config = json.loads(json.dumps(card.config))
+    config["behavior"]["return_norm"] = "percentile"
+    config["behavior"]["actor_entropy"] = 3e-4
+    new = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_new.safetensors", config=config)
+    try:
+        fig, _ = h.learning_curves(ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_tpc_new")])
+        names = sorted(t.name for t in fig.data if t.name and t.name.startswith("tpc"))
+        old_entropy = card.config["behavior"]["actor_entropy"]
+        assert names == sorted([
+            f"tpc · bg none · λ4=1 · debug (behavior.actor_entropy={old_entropy}, behavior.return_norm=none) "
+            "(n=1 seed)",
+            "tpc · bg none · λ4=1 · debug (behavior.actor_entropy=0.0003, behavior.return_norm=percentile) "
+            "(n=1 seed)"]), names
+    finally:
+        new.unlink()
+
+
 def test_theory_draws_each_term_against_log_k(ctx, folder):
     fig, status = h.theory(ctx, [path(ctx, "debug_tpc"), path(ctx, "debug_dreamer")])
     names = [t.name for t in fig.data]

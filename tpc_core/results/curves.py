@@ -16,6 +16,7 @@ import json
 import os
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +67,29 @@ def curves(paths: list[Path], labels: list[str] | None = None) -> dict[str, dict
             label = f"{label} ({p.stem if p.is_file() else p.name})"
         out[label] = card
     return out
+
+
+def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def differences(settings: list[dict], most: int | None = None) -> list[str]:
+    """For each of ``settings`` (:func:`~tpc_core.config.setting` dicts), the fields whose value is not the same
+    in all of them, as ``"section.field=value"`` joined by ``", "`` (e.g. ``"behavior.return_norm=percentile"``):
+    what tells apart runs whose method, background and preset name agree (a preset before and after a change).
+    ``most``: name at most that many fields, then ``"+N more"``."""
+    flats = [_flat(s) for s in settings]
+    keys = sorted({k for f in flats for k in f})
+    varying = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flats}) > 1]
+    shown = varying if most is None else varying[:most]
+    more = f", +{len(varying) - len(shown)} more" if len(shown) < len(varying) else ""
+    return [", ".join(f"{k}={f.get(k)}" for k in shown) + more for f in flats]
 
 
 def one_setting(cards: dict[str, dict]) -> bool:

@@ -8,9 +8,11 @@
 fastest path on a CPU without native bf16). The other revision is checked out into a temporary git worktree
 (removed at the end). Each round times, per method, one fresh process of the other revision and one of this
 checkout, one after the other (2 warm-up updates, then ``--updates`` timed ones, on the same fake batch shape),
-and prints their mean and fastest update and the ratio. Rounds alternate the two, so a machine that slows down
-for a while slows both; the ratios hold on these noisy machines, absolute times do not. Pause anything else
-that runs (``kill -STOP``) for figures worth reporting.
+and prints their mean and fastest update, the ratio, and what the updates of a 100k-env-step run take at
+that mean (each revision's own preset: its updates per episode, prefill and warm-up) with their ratio: a
+preset that changes its replay ratio is compared per run, not only per update. Rounds alternate the two, so a
+machine that slows down for a while slows both; the ratios hold on these noisy machines, absolute times do not.
+Pause anything else that runs (``kill -STOP``) for figures worth reporting.
 """
 
 from __future__ import annotations
@@ -48,8 +50,11 @@ for _ in range(updates):
     agent.train_step(batch)
     times.append(time.perf_counter() - tick)
 resolved = getattr(getattr(agent, "precision", precision), "name", precision)
+tr = cfg.train  # the updates of a 100k-env-step run: after each episode past prefill, plus any warm-up
+run_updates = ((100_000 // cfg.env.episode_steps - tr.prefill_episodes) * tr.updates_per_episode
+               + getattr(tr, "pretrain_updates", 0))
 print(json.dumps({"mean": sum(times) / len(times), "min": min(times), "precision": resolved,
-                  "package": tpc_core.__file__}))
+                  "run_updates": run_updates, "package": tpc_core.__file__}))
 """
 
 
@@ -100,14 +105,16 @@ def main() -> None:
         git("worktree", "add", "--detach", str(other), commit)
         try:
             print(f"{'round':>5s} {'method':8s} {'tree':9s} {'precision':10s} {'mean s':>7s} {'min s':>7s} "
-                  f"{'speed-up':>8s}")
+                  f"{'speed-up':>8s} {'upd/100k':>8s} {'h/100k':>6s} {'run':>6s}")
             for r in range(1, args.rounds + 1):
                 for method in args.methods:
                     old = time_tree(other, method, args.against_precision, args.preset, args.updates, args.threads)
                     new = time_tree(ROOT, method, args.precision, args.preset, args.updates, args.threads)
                     for name, row in ((commit[:7], old), ("this", new)):
+                        hours = {k: v["mean"] * v["run_updates"] / 3600 for k, v in (("old", old), ("row", row))}
                         print(f"{r:5d} {method:8s} {name:9s} {row['precision']:10s} {row['mean']:7.3f} "
-                              f"{row['min']:7.3f} {old['mean'] / row['mean']:7.2f}x", flush=True)
+                              f"{row['min']:7.3f} {old['mean'] / row['mean']:7.2f}x {row['run_updates']:8d} "
+                              f"{hours['row']:6.2f} {hours['row'] / hours['old']:5.2f}x", flush=True)
         finally:
             git("worktree", "remove", "--force", str(other))
 

@@ -387,7 +387,8 @@ def test_bench_revisions_times_another_commit_beside_this_checkout_and_removes_i
     bench.main()
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.strip().startswith("1 tpc")]
     assert len(rows) == 2 and rows[1][2] == "this"
-    assert rows[0][-1] == "1.00x" and all(float(r[4]) > 0 for r in rows) and float(rows[1][-1][:-1]) > 0
+    assert rows[0][6] == "1.00x" and all(float(r[4]) > 0 for r in rows) and float(rows[1][6][:-1]) > 0
+    assert rows[0][-1] == "1.00x" and rows[0][7] == rows[1][7] and int(rows[0][7]) > 0  # the same preset per run
     assert worktrees() == before
     monkeypatch.setattr("sys.argv", ["bench_revisions.py", "no-such-revision"])
     with pytest.raises(SystemExit, match="not a commit"):

@@ -576,3 +576,45 @@ def test_the_dial_shift_is_measured_once_per_file(tmp_path):
     assert dial.measure_shifts(folder, policy, out, episodes=2, progress=False) == first
     assert out.stat().st_mtime_ns == stamp
     assert dial.load_shifts(out, tmp_path / "elsewhere") == {}  # records only count for the files they measured
+
+
+def test_the_competent_targets_read_ten_episode_evaluations_per_seed(tmp_path):
+    """Issue 41's targets: 3 seeds per method with a >= 10-episode evaluation each, mean >= 450, none below 300;
+    the card's short evaluations do not count; the checks stand beside the old preset's runs."""
+    from tpc_core.analysis.cache import checkpoint_hash
+    from tpc_core.results import targets as tg
+    from tpc_core.results.evaluation import key_of
+
+    new, old = tmp_path / "study", tmp_path / "old"
+    results = {}
+
+    def ship(folder, name, method, final, episodes=10, **kw):
+        _ship(folder, name, method, kw.pop("background", "none"), final, negatives="batch", **kw)
+        path = folder / f"{name}.safetensors"
+        if episodes:
+            split = {"mean": final, "std": 0.0, "returns": [final] * episodes}
+            results[key_of(path)] = {"sha256": checkpoint_hash(path), "mean": final, "episodes": episodes,
+                                     "splits": {"train": split, "test": split}}
+
+    for seed, value in enumerate((500.0, 560.0, 320.0)):
+        ship(new, f"tpc_s{seed}", "tpc", value)
+    ship(new, "dreamer_s0", "dreamer", 460.0)
+    ship(new, "dreamer_s1", "dreamer", 290.0)
+    ship(new, "dreamer_s2", "dreamer", 900.0, episodes=0)  # only the card's one-episode evaluation
+    ship(new, "tpc_cheetah", "tpc", 200.0, task="cheetah_run", clips="natural")
+    ship(old, "tpc_cheetah", "tpc", 85.0, task="cheetah_run", clips="natural")
+    ship(old, "tpc_video", "tpc", 140.0, background="video", reward=1000.0, clips="natural")
+
+    tpc, dreamer = tg.targets(new, results)
+    assert sorted(tpc.returns) == [320.0, 500.0, 560.0]
+    assert tpc.verdict == "met; stretch (>= 600) not met"
+    assert sorted(dreamer.returns) == [290.0, 460.0] and dreamer.short == 1
+    assert dreamer.verdict == "n/a (2 of 3 seeds evaluated over >= 10 episodes; 1 with fewer: evaluate them)"
+    assert tg.Target("x", [610.0, 620.0, 700.0], 0).verdict == "met; stretch met"
+    assert tg.Target("x", [700.0, 700.0, 250.0], 0).verdict == "not met (a seed at 250.0 < 300)"
+    assert tg.Target("x", [400.0, 400.0, 250.0], 0).verdict == "not met (mean 350.0 < 450, a seed at 250.0 < 300)"
+    cheetah, video = tg.checks(new, old, results)
+    assert cheetah[1:] == ("200.0 (n=1, 10 episodes each)", "85.0 (n=1, 10 episodes each)")
+    assert video[1:] == ("not trained yet", "140.0 (n=1, 10 episodes each)")
+    text = tg.markdown(new, old, results)
+    assert "| tpc: mean >= 450 over 3 seeds, none below 300 | 460.0 +- " in text and "| tpc_s0 | 0.00 h |" in text

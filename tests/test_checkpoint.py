@@ -301,3 +301,26 @@ def test_every_shipped_checkpoint_passes_every_check_of_loading():
     assert len(cards) >= 18 and all(c.env_steps > 0 and c.config for c in cards.values())
     assert sorted(n for n, c in cards.items() if c.world_model_only) == [
         f"{m}_cartpole_random_wm_s0.safetensors" for m in ("dreamer", "spc", "tpc")]
+
+
+def test_every_shipped_checkpoint_acts_as_it_did_before_the_behaviour_options():
+    """The stored actions (``scripts/action_refs.py --write``, run with the code of the commit before the
+    competent-agents options) against this code's: each shipped checkpoint's mode policy on the same frames."""
+    import importlib.util
+    from pathlib import Path
+
+    from tpc_core.analysis.cache import checkpoint_hash
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "action_refs.py"
+    spec = importlib.util.spec_from_file_location("action_refs", script)
+    refs_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(refs_mod)
+    refs = json.loads(refs_mod.REFS.read_text())
+    files = refs_mod.shipped()
+    missing = [refs_mod.key(p) for p in files if refs.get(refs_mod.key(p), {}).get("sha256") != checkpoint_hash(p)]
+    assert not missing, f"no stored actions for {missing}: run python scripts/action_refs.py --write"
+    for path in files:
+        stored = np.array(refs[refs_mod.key(path)]["actions"])
+        got = np.array(refs_mod.actions(path))
+        assert got.shape == stored.shape and np.abs(got - stored).max() <= refs_mod.TOLERANCE, path.name
+        assert np.abs(stored).max() > 0  # an agent that acts, not zeros

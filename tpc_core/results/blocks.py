@@ -18,3 +18,11 @@ def rewrite_block(readme: Path, name: str, text: str) -> None:
     head, rest = content.split(begin, 1)
     _, tail = rest.split(end, 1)
     readme.write_text(f"{head}{begin}\n{text}\n{end}{tail}")
+
+
+def publish(text: str, readme: Path | None, name: str) -> None:
+    """Print ``text`` and, where ``readme`` is given, make it the file's block ``name`` (the scripts' ``--readme``)."""
+    print(text)
+    if readme:
+        rewrite_block(readme, name, text)
+        print(f"rewrote the {name} block of {readme}")

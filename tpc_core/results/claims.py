@@ -59,7 +59,7 @@ from ..analysis.probe_quality import scored_errors
 from ..checkpoint import CheckpointError, read_card
 from ..config import CLIP_BACKGROUNDS
 from . import dial
-from .blocks import rewrite_block
+from .blocks import publish
 from .evaluation import RESULTS, comparable, current, load_results, negatives_of
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -335,10 +335,7 @@ def main() -> None:
     p.add_argument("--readme", type=Path, default=None, help="Also rewrite the claims block of this file.")
     args = p.parse_args()
     text = table(claims(args.checkpoints, args.analysis, args.random_return, load_results(args.evaluation)))
-    print(text)
-    if args.readme:
-        rewrite_block(args.readme, "claims", text)
-        print(f"rewrote the claims block of {args.readme}")
+    publish(text, args.readme, "claims")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import numpy as np
 from ..card import machine_summary
 from ..checkpoint import CheckpointError, read_card
 from ..config import make_config
-from .blocks import rewrite_block
+from .blocks import publish
 from .claims import CORPUS, PAPER_VIDEO_REWARD, final_returns
 from .evaluation import RESULTS, comparable, load_results
 
@@ -133,11 +133,7 @@ def main() -> None:
     p.add_argument("--evaluation", type=Path, default=RESULTS, help="Many-episode returns (used where current).")
     p.add_argument("--readme", type=Path, default=None, help="Also rewrite the targets block of this file.")
     args = p.parse_args()
-    text = markdown(args.new, args.old, load_results(args.evaluation))
-    print(text)
-    if args.readme:
-        rewrite_block(args.readme, "targets", text)
-        print(f"updated {args.readme}")
+    publish(markdown(args.new, args.old, load_results(args.evaluation)), args.readme, "targets")
 
 
 if __name__ == "__main__":

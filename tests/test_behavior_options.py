@@ -167,6 +167,34 @@ def test_each_option_trains_saves_and_loads(tmp_path, fake_batch, change):
     torch.testing.assert_close(loaded.act(obs)[0], agent.act(obs)[0])
 
 
+#: Every candidate at once, as a preset that keeps several of them would set them.
+ALL_OPTIONS = {"model": {"actor_dist": "trunc_normal", "norm_act": "ln_silu", "gru": "ln_gru",
+                         "reward_head": "twohot", "value_head": "twohot"},
+               "behavior": {"return_norm": "percentile", "actor_entropy": 3e-4, "critic_ema": 0.02, "critic_reg": 1.0}}
+
+
+@pytest.mark.parametrize("method", ["tpc", "dreamer"])
+def test_every_option_at_once_trains_saves_and_resumes(tmp_path, fake_batch, method):
+    """The candidates combined (each world-model objective keeps its own terms; Dreamer also with KL
+    balancing): a few updates stay finite and a resumed agent continues exactly where the saved one was."""
+    from tpc_core import checkpoint
+
+    change = {**ALL_OPTIONS, "objective": {"kl_balance": 0.8, "free_nats": 1.0}} if method == "dreamer" else ALL_OPTIONS
+    cfg = make_config("debug", method, **change)
+    torch.manual_seed(0)
+    agent = Agent(cfg, 1, device="cpu")
+    batch = fake_batch(cfg)
+    for _ in range(3):
+        metrics = agent.train_step(batch)
+        assert all(math.isfinite(v) for v in metrics.values()), metrics
+    path = checkpoint.save(tmp_path / "a.safetensors", agent, {}, optimizer=True)
+    loaded = checkpoint.load(path, resume=True)[0]
+    torch.manual_seed(1)
+    after = agent.train_step(batch)
+    torch.manual_seed(1)
+    assert loaded.train_step(batch) == pytest.approx(after, rel=1e-5, abs=1e-6)
+
+
 def test_kl_balancing_keeps_the_value_and_splits_the_gradient_between_prior_and_posterior():
     from tpc_core.objectives import _kl
     from tpc_core.rssm import Latent

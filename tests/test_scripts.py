@@ -289,6 +289,11 @@ def test_claims_on_the_corpus_and_the_online_random_background(scripts, tmp_path
     h = [v for c, v in rows.items() if c.startswith("(h)")]
     assert h[0] == ("tpc 200.0 (n=1, 10 episodes each); dbc 60.0 (n=1, 1 episode each); ratio 3.33", "holds")
     assert h[1] == ("tpc 200.0 (n=1, 10 episodes each); curl 150.0 (n=1, 1 episode each); ratio 1.33", "holds")
+    assert h[2] == ("not trained yet", "n/a")  # the CURL anchor reads the standard background: none here
+    assert cl.curl_anchor([(300.0, 10), (400.0, 10)])[1:] == (
+        "curl 350.0 +- 50.0 (n=2, 10 episodes each); gap -232.0 (0.60x)", "below the published spread")
+    assert cl.curl_anchor([(500.0, 10)])[2] == "within the published spread"
+    assert cl.curl_anchor([(800.0, 10)])[2] == "above the published spread"
     # reports that keep the errors over the frames that show the cart are read there
     doc = json.loads(quality.read_text())
     doc["baseline_in_view"] = {"foreground": 0.07, "background": 0.06}

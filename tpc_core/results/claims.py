@@ -33,7 +33,8 @@ standard background and (b) on the corpus with both methods at the paper's lambd
 
 Claims (h) compare TPC at lambda4 = 1000 on the corpus with the model-free baselines there (``checkpoints/
 baselines/``, ``sweeps/baselines.toml``): DBC below the learning line where TPC is above it, TPC above CURL by
-20%. Claim (g), the predictability dial, reads the probe reports of the dial's world models (``checkpoints/dial/``,
+20%; a last (h) row states our CURL's gap to its paper's table on the standard background. Claim (g), the
+predictability dial, reads the probe reports of the dial's world models (``checkpoints/dial/``,
 :mod:`tpc_core.results.dial`): n/a until they exist.
 
 Returns are each run's final policy evaluated over many episodes by ``scripts/evaluate_checkpoints.py``
@@ -69,6 +70,8 @@ PAPER_VIDEO_REWARD = 1000.0  # the paper's lambda4 for cartpole swingup on natur
 CHEETAH_VIDEO_REWARD = 100.0  # and for cheetah run (1000 only for cartpole swingup and cup catch)
 ANALYSIS = ROOT / "assets" / "analysis" / "cartpole_random" / "analysis.json"
 PROBE_QUALITY = ROOT / "assets" / "probes" / "quality_cartpole_random.json"
+#: CURL's paper table, cartpole_swingup at 100k env steps (Laskin et al. 2020): mean, std over seeds.
+CURL_PAPER = (582.0, 146.0)
 GENERALISES = 0.75  # (b) corpus: TPC's test-split return >= GENERALISES x its train-split return
 ANALYZE_CMD = ("python -m tpc_core.analyze " + " ".join(f"checkpoints/{m}_cartpole_random_wm_s0.safetensors"
                                                        for m in ("tpc", "spc", "dreamer"))
@@ -212,6 +215,21 @@ SETTINGS: dict[str, dict] = {
 }
 
 
+def curl_anchor(curl: list[tuple[float, int]] | None) -> tuple[str, str, str]:
+    """Our CURL on cartpole_swingup's standard background against its paper's table at the same budget
+    (:data:`CURL_PAPER`): a gap to state, not a claim of the TPC paper; the verdict says where our mean lies
+    against the published mean +- std."""
+    mean, std = CURL_PAPER
+    label = (f"(h) anchor: CURL, standard background, against its paper's {mean:g} +- {std:g} at 100k env steps "
+             "(84 x 84 crops of 100 x 100 renders, batch 128; here 64 x 64, pad-and-crop, the cpu batch)")
+    if not curl:
+        return label, "not trained yet", "n/a"
+    ours = _mean(curl)
+    verdict = ("below the published spread" if ours < mean - std else "above the published spread" if ours > mean + std
+               else "within the published spread")
+    return label, f"curl {_stat(curl)}; gap {ours - mean:+.1f} ({ours / mean:.2f}x)", verdict
+
+
 def returns_by_setting(folder: Path, results: dict[str, dict] | None = None
                        ) -> dict[str, dict[tuple[str, str], list[tuple[float, int]]]]:
     """:func:`final_returns` of ``folder`` for each of :data:`SETTINGS`: what :func:`claims` reads (and the
@@ -294,6 +312,7 @@ def claims(folder: Path, analysis: Path, random_return: float = 73.0, results: d
                          f"{PAPER_VIDEO_REWARD:g} learns", text, verdict))
         else:
             rows.append((f"(h) corpus: TPC at lambda4 = {PAPER_VIDEO_REWARD:g} above CURL by >= 20%", text, _above(r)))
+    rows.append(curl_anchor(runs.get(("curl", "none"))))
     # cheetah_run: the same claims (a) and (b) on a second task, one seed per method
     text, r = _ratio_claim(returns["cheetah"], "none", "tpc", "dreamer")
     rows.append(("(a) cheetah_run: TPC within 20% of Dreamer", text, _level(r)))

@@ -225,6 +225,9 @@ class Catalog:
                 raise AppError(f"{info.name}: {e}".replace(info.path + ": ", "")) from e
             except (RuntimeError, ValueError, KeyError, TypeError) as e:
                 raise AppError(f"{info.name}: incompatible checkpoint ({e})") from e
+            if getattr(agent.cfg.env, "obs", "pixels") == "state":
+                raise AppError(f"{info.name}: trained on the task's state vector (env.obs = state, a diagnosis "
+                               "of the behaviour learner), not on frames: the app shows agents that see pixels")
             for p in agent.parameters():
                 p.requires_grad_(False)
             self._agents[key] = agent

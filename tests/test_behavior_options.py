@@ -17,7 +17,7 @@ from tpc_core.nets import Actor, TruncatedNormal
 
 #: The `paper` preset of every method as it was before these options existed (written by the commit before them).
 PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
-NEW_FIELDS = {"env": {"jump_p"}, "model": {"actor_dist", "norm_act", "gru", "reward_head", "value_head"},
+NEW_FIELDS = {"env": {"jump_p", "obs"}, "model": {"actor_dist", "norm_act", "gru", "reward_head", "value_head"},
               "objective": {"kl_balance"},
               "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"},
               "train": {"frozen_model"}}

@@ -15,7 +15,7 @@ from torch import nn
 
 from . import behavior, twohot
 from .config import Config, ObjectiveConfig, validate
-from .nets import Actor, ConvDecoder, ConvEncoder, glorot_init, mlp, preprocess
+from .nets import Actor, ConvDecoder, ConvEncoder, StateEncoder, glorot_init, mlp, preprocess
 from .objectives import OBJECTIVES, ModelOutput, effective_scales
 from .precision import Precision, resolve, workload
 from .rssm import RSSM, Latent
@@ -86,16 +86,26 @@ class WorldModel(nn.Module):
         m, o = cfg.model, cfg.objective
         self.cfg = cfg
         self.precision = precision
-        self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
+        self.obs_kind = cfg.env.obs  # pixels, or (a diagnosis) the task's state vector read by MLPs
+        if self.obs_kind == "state":
+            from .envs.dmc import state_dim
+
+            dim = state_dim(cfg.env.task)
+            self.encoder: nn.Module = StateEncoder(dim, m.hidden, m.hidden, m.norm_act)
+        else:
+            self.encoder = ConvEncoder(m.depth, cfg.env.image_size)
         self.rssm = RSSM(m.code_dim, m.deter_dim, m.hidden, action_dim, self.encoder.embed_dim,
                          o.posterior, m.min_std, o.smoothing, m.norm_act, m.gru)
         self.reward = mlp(self.rssm.feat_dim, m.units, m.reward_layers, head_size(m.reward_head), m.norm_act)
-        self.decoder = ConvDecoder(self.rssm.feat_dim, m.depth) if o.name == "dreamer" else None
+        self.decoder: nn.Module | None = None
+        if o.name == "dreamer":
+            self.decoder = (mlp(self.rssm.feat_dim, m.hidden, 2, dim, m.norm_act) if self.obs_kind == "state"
+                            else ConvDecoder(self.rssm.feat_dim, m.depth))
         self.bilinear = (nn.Parameter(torch.randn(self.encoder.embed_dim, self.rssm.feat_dim) * 1e-3)
                          if o.name == "cvrl" else None)
         channels_last = self.precision.channels_last
         self.encoder.channels_last = channels_last
-        if self.decoder is not None:
+        if isinstance(self.decoder, ConvDecoder):
             self.decoder.channels_last = channels_last
         # the weights move to channels_last in Agent, after their initialisation: filling a channels_last
         # tensor draws in memory order, so the same seed would give other weights than in fp32
@@ -103,6 +113,11 @@ class WorldModel(nn.Module):
     def conv_autocast(self) -> contextlib.AbstractContextManager:
         """bf16 autocast for the conv nets where the precision is bf16-conv."""
         return self.precision.autocast(next(self.parameters()).device.type)
+
+    def prepare(self, obs: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """The encoder's input: uint8 frames preprocessed (:func:`~tpc_core.nets.preprocess`, as ``dtype``), or
+        the state vector as float32."""
+        return obs.float() if self.obs_kind == "state" else preprocess(obs, dtype)
 
     def embed(self, image: torch.Tensor) -> torch.Tensor:
         with self.conv_autocast():
@@ -122,7 +137,7 @@ class WorldModel(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> ModelOutput:
         """obs (T, B, H, W, 3) uint8, action (T, B, A), reward (T, B) -> :class:`ModelOutput`."""
         # bf16 frames where the conv nets run in bf16 and nothing else reads them (Dreamer's decoder target does)
-        image = preprocess(obs, torch.bfloat16 if self.precision.bf16 and self.decoder is None else torch.float32)
+        image = self.prepare(obs, torch.bfloat16 if self.precision.bf16 and self.decoder is None else torch.float32)
         embed = self.embed(image)
         states = self.rssm.observe(self.obs_input(embed), action)
         feat = states.feat()
@@ -132,7 +147,7 @@ class WorldModel(nn.Module):
         logits = out if self.cfg.model.reward_head == "twohot" else None
         return ModelOutput(states, embed, image, reward, head_mean(out, self.cfg.model.reward_head),
                            decode=self.decode if self.decoder is not None else None, bilinear=self.bilinear,
-                           reward_logits=logits)
+                           reward_logits=logits, obs_dims=1 if self.obs_kind == "state" else 3)
 
 
 class Agent(nn.Module):
@@ -147,8 +162,10 @@ class Agent(nn.Module):
         m, t = cfg.model, cfg.train
         validate(cfg)
         device = resolve_device(t.device) if device is None else torch.device(device)
-        self.precision = Precision(resolve(cfg.train.precision if precision is None else precision, device,
-                                           workload(cfg)))
+        asked = cfg.train.precision if precision is None else precision
+        if cfg.env.obs == "state":  # MLPs only: the precisions of the conv nets do not apply
+            asked = "fp32"
+        self.precision = Precision(resolve(asked, device, workload(cfg)))
         self.wm = WorldModel(cfg, action_dim, self.precision)
         feat = self.wm.rssm.feat_dim
         self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
@@ -308,11 +325,11 @@ class Agent(nn.Module):
     @torch.no_grad()
     def observe_step(self, obs: torch.Tensor, state: tuple[Latent, torch.Tensor], sample: bool = True
                      ) -> Latent:
-        """Filter one observation (N, H, W, 3) uint8 given ``(previous latent, previous action)``: clean codes
-        (the paper smooths the dynamics during training only), or with the smoothing noise where the model has it
-        and ``behavior.act_smoothing`` asks for it (the authors' code)."""
+        """Filter one observation (N, H, W, 3) uint8 (or (N, D) state vectors) given ``(previous latent,
+        previous action)``: clean codes (the paper smooths the dynamics during training only), or with the
+        smoothing noise where the model has it and ``behavior.act_smoothing`` asks for it (the authors' code)."""
         prev, prev_action = state
-        obs_in = self.wm.obs_input(self.wm.embed(preprocess(obs.to(self.device))))
+        obs_in = self.wm.obs_input(self.wm.embed(self.wm.prepare(obs.to(self.device))))
         smooth = None if self.cfg.behavior.act_smoothing else False  # None: the model's own smoothing setting
         return self.wm.rssm.obs_step(prev, prev_action, obs_in, sample=sample, smooth=smooth)
 

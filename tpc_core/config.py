@@ -42,6 +42,9 @@ class EnvConfig:
     mask_mode: str = _f("segmentation", "Background mask: segmentation (exact) | color_key (published code).")
     jump_p: float = _f(0.5, "The `dial` background's predictability knob: the probability per step that its clip "
                             "jumps to a random frame of a random clip (0: a smooth video; 1: as `random`).")
+    obs: str = _f("pixels", "Not in the paper, a diagnosis: pixels (the rendered frames) | state (the task's own "
+                            "state vector, dm_control's observation, read by MLPs: the same behaviour learner "
+                            "on the true state; world-model methods, standard background only).")
 
 
 @dataclass(frozen=True)
@@ -352,6 +355,8 @@ CLIP_BACKGROUNDS = ("video", "random", "dial")
 #: :func:`tpc_core.envs.backgrounds.parse_setting`).
 DIAL_SETTINGS = ("dial@0", "dial@0.5", "dial@1")
 MASK_MODES = ("segmentation", "color_key")
+#: ``env.obs``: what the agent sees, the rendered frames or (a diagnosis) the task's state vector.
+OBS_KINDS = ("pixels", "state")
 #: ``model.actor_dist``: Dreamer's tanh-squashed Normal (the paper's), or DreamerV2's truncated Normal.
 ACTOR_DISTS = ("tanh_normal", "trunc_normal")
 #: ``behavior.return_norm``: the paper's plain returns, or DreamerV3's percentile-range normalisation.
@@ -368,7 +373,7 @@ OBJECTIVE_TERMS = {"tpc": {"tpc", "consistency", "spc", "reward"}, "dreamer": {"
 #: Enumerated fields and their values.
 CHOICES: dict[str, tuple[str, ...]] = {
     "env.task": tuple(TASKS), "env.background": BACKGROUND_NAMES, "env.mask_mode": MASK_MODES,
-    "env.clips": CLIP_SETS,
+    "env.clips": CLIP_SETS, "env.obs": OBS_KINDS,
     "model.init": ("glorot", "torch"), "objective.name": OBJECTIVE_NAMES,
     "objective.posterior": ("deterministic", "stochastic"), "objective.negatives": NEGATIVES,
     "behavior.collect": ("mode", "sample"), "behavior.mode": ("tanh", "samples"), "train.precision": PRECISIONS,
@@ -467,6 +472,10 @@ def validate(cfg: Config) -> Config:
     if o.name in MODEL_FREE and t.seq_len != cfg.sac.frame_stack + 1:
         raise ValueError(f"train.seq_len ({t.seq_len}) must be sac.frame_stack + 1 ({cfg.sac.frame_stack + 1}) "
                          f"for {o.name}: a replay window is the stacked frames and the next one")
+    if cfg.env.obs == "state" and (o.name in MODEL_FREE or cfg.env.background != "none"):
+        raise ValueError("env.obs = state (the task's state vector) is for the world-model methods on the standard "
+                         f"background (there is no frame to show a background in); got method {cfg.method!r}, "
+                         f"background {cfg.env.background!r}")
     if cfg.env.video_dir is not None and not isinstance(cfg.env.video_dir, str):
         raise ValueError(f"env.video_dir must be a path or None; got {cfg.env.video_dir!r}")
     return cfg

@@ -70,6 +70,21 @@ class ConvEncoder(nn.Module):
         return self.net(x).reshape(*lead, -1)
 
 
+class StateEncoder(nn.Module):
+    """Not in the paper, a diagnosis (``env.obs = state``): the task's state vector -> embedding, an MLP of 2
+    hidden layers in place of the conv encoder, so the rest of the world model is unchanged."""
+
+    def __init__(self, state_dim: int, units: int, embed_dim: int, norm_act: str = "elu"):
+        super().__init__()
+        self.net = mlp(state_dim, units, 2, embed_dim, norm_act)
+        self.embed_dim = embed_dim
+        self.channels_last = False  # read by the world model; an MLP has no memory format to choose
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """(..., state_dim) float -> (..., embed_dim)."""
+        return self.net(state)
+
+
 class ConvDecoder(nn.Module):
     """Dreamer's decoder: features -> 1x1x(32*depth) -> 4 transposed convs (kernels 5, 5, 6, 6) -> mean image."""
 

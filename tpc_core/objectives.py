@@ -35,6 +35,7 @@ class ModelOutput:
     decode: Callable[[torch.Tensor], torch.Tensor] | None = None  # Dreamer decoder, feat -> image mean
     bilinear: torch.Tensor | None = None  # CVRL critic W, (E, feat_dim)
     reward_logits: torch.Tensor | None = None  # (T, B, bins) of a two-hot reward head (model.reward_head)
+    obs_dims: int = 3  # trailing dimensions of one observation in ``image``: 3 (C, H, W), 1 (a state vector)
 
 
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float) -> torch.Tensor:
@@ -134,7 +135,7 @@ def _kl(s: Latent, free_nats: float, balance: float = 0.0) -> torch.Tensor:
 def dreamer(out: ModelOutput, cfg: ObjectiveConfig) -> dict[str, torch.Tensor]:
     """Dreamer (Hafner et al. 2020): Gaussian image reconstruction + KL (free nats) + reward."""
     mean = out.decode(out.states.feat()).float()
-    recon = gaussian_log_prob(out.image.flatten(-3), mean.flatten(-3), 1.0)
+    recon = gaussian_log_prob(out.image.flatten(-out.obs_dims), mean.flatten(-out.obs_dims), 1.0)
     return {"recon": recon.mean(), "kl": _kl(out.states, cfg.free_nats, cfg.kl_balance), "reward": _reward(out)}
 
 

@@ -18,7 +18,7 @@ def env_from_config(env_cfg: EnvConfig, background: str | None = None, split: st
     return make_env(env_cfg.task, env_cfg.background if background is None else background,
                     image_size=env_cfg.image_size, action_repeat=env_cfg.action_repeat, seed=seed, split=split,
                     video_dir=env_cfg.video_dir, mask_mode=env_cfg.mask_mode, episode_steps=env_cfg.episode_steps,
-                    clips=env_cfg.clips, jump_p=env_cfg.jump_p)
+                    clips=env_cfg.clips, jump_p=env_cfg.jump_p, obs=env_cfg.obs)
 
 
 def to_env_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:

@@ -98,6 +98,8 @@ def collect_rollouts(agent: Agent | None, env_cfg: EnvConfig, episodes: int, *, 
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if agent is None and policy == "agent":
         raise ValueError("policy='agent' needs an agent (pass policy='random' to act at random)")
+    if agent is not None:
+        require_pixels(agent)
     rng = np.random.default_rng(seed)
     env = env_from_config(env_cfg, background, split, seed)
     data: dict[str, list] = {k: [] for k in ("frames", "masks", "actions", "rewards", "physics")}
@@ -145,9 +147,18 @@ def shift_under_redraw(agent: Agent, env_cfg: EnvConfig, physics: np.ndarray, ac
     return float(background_sensitivity(ref, feat(seed + 1), seed=seed).ratio)
 
 
+def require_pixels(agent: Agent) -> None:
+    """ValueError for an agent that sees the task's state vector (``env.obs = state``, a diagnosis): what the
+    analyses filter, re-render and reconstruct are frames."""
+    if getattr(agent.cfg.env, "obs", "pixels") == "state":
+        raise ValueError("this agent sees the task's state vector (env.obs = state, a diagnosis of the behaviour "
+                         "learner), not frames: the latent analyses, probes and re-rendering need a pixel agent")
+
+
 def obs_inputs(agent: Agent, frames: np.ndarray, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Conv embeddings ``(..., E)`` and posterior inputs ``(..., X)`` (the code E(o_t) for a deterministic
     posterior, the embedding for a stochastic one) of uint8 frames ``(..., H, W, 3)``."""
+    require_pixels(agent)
     flat = frames.reshape(-1, *frames.shape[-3:])
     embeds, inputs = [], []
     with torch.no_grad():
@@ -186,6 +197,7 @@ def filter_inputs(agent: Agent, inputs: np.ndarray, actions: np.ndarray, embed: 
 def filter_frames(agent: Agent, frames: np.ndarray, actions: np.ndarray) -> Latents:
     """Posterior latents of arbitrary frames ``(N, T, H, W, 3)`` (e.g. re-rendered ones) given the actions
     ``(N, T, A)`` that led to them. A single episode ``(T, H, W, 3)`` with ``(T, A)`` is accepted too."""
+    require_pixels(agent)
     if frames.ndim == 4:
         frames, actions = frames[None], actions[None]
     if frames.ndim != 5 or frames.dtype != np.uint8:

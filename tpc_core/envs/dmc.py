@@ -7,6 +7,7 @@ Each agent step runs ``action_repeat`` physics steps (rewards summed), renders o
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 
@@ -14,7 +15,7 @@ import mujoco
 import numpy as np
 from dm_control import suite
 
-from tpc_core.config import TASKS
+from tpc_core.config import OBS_KINDS, TASKS
 from tpc_core.envs.backgrounds import (
     BACKGROUNDS,
     MASK_MODES,
@@ -59,7 +60,7 @@ class PixelEnv:
                  action_repeat: int = 2, seed: int = 0, split: str = "train",
                  video_dir: str | os.PathLike | None = None, mask_mode: str = "segmentation",
                  episode_steps: int = 1000, camera: int | None = None, shadows: bool = False,
-                 clips: str = "natural", jump_p: float = 0.5) -> None:
+                 clips: str = "natural", jump_p: float = 0.5, obs: str = "pixels") -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
         setting = background
@@ -73,12 +74,15 @@ class PixelEnv:
                              f"action_repeat ({action_repeat})")
         if image_size < 8:
             raise ValueError(f"image_size must be >= 8, got {image_size}")
+        if obs not in OBS_KINDS:
+            raise ValueError(f"unknown obs {obs!r}; valid kinds: {', '.join(OBS_KINDS)}")
         self.task, self.background, self.split = task, background, split
         self.setting = setting  # the background as named: its name, or dial@p
         self.image_size, self.action_repeat, self.seed = image_size, action_repeat, seed
         self.mask_mode, self.episode_steps, self.video_dir = mask_mode, episode_steps, video_dir
         self.clips, self.jump_p = clips, jump_p
-        self.obs_shape = (image_size, image_size, 3)
+        self.obs_kind = obs
+        self.obs_shape = (image_size, image_size, 3) if obs == "pixels" else (state_dim(task),)
         seeds = np.random.SeedSequence(seed).spawn(2)
         domain, name = TASKS[task]
         # dm_control's own time limit is lifted: episodes end after ``episode_steps`` env steps here.
@@ -110,7 +114,7 @@ class PixelEnv:
         self.source.reset(self._rng)
         self._t, self._env_steps = 0, 0
         frame = self._frame(self.physics.data.ptr, self.source, 0)
-        return Step(frame.obs, frame.mask, 0.0, True, False)
+        return Step(self._observe(frame), frame.mask, 0.0, True, False)
 
     def step(self, action: np.ndarray) -> Step:
         """Apply ``action`` (clipped to the bounds) for ``action_repeat`` physics steps."""
@@ -131,10 +135,17 @@ class PixelEnv:
         last = last or self._env_steps >= self.episode_steps
         self._t += 1
         frame = self._frame(self.physics.data.ptr, self.source, self._t)
-        step = Step(frame.obs, frame.mask, reward, False, last)
+        step = Step(self._observe(frame), frame.mask, reward, False, last)
         if last:
             self._t = -1
         return step
+
+    def _observe(self, frame: Frame) -> np.ndarray:
+        """What the agent sees of the current step: the frame, or (``obs = "state"``) the task's state vector,
+        dm_control's observation of the live physics flattened in its order (float32)."""
+        if self.obs_kind == "pixels":
+            return frame.obs
+        return flat_observation(self._dm.task.get_observation(self.physics))
 
     def physics_state(self) -> np.ndarray:
         """Full physics state (``mj_getState`` with mjSTATE_FULLPHYSICS) of the current step."""
@@ -210,15 +221,31 @@ class PixelEnv:
         self.close()
 
 
+def flat_observation(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """dm_control's observation dict as one float32 vector, its entries in the task's order."""
+    return np.concatenate([np.asarray(v, np.float32).reshape(-1) for v in observation.values()])
+
+
+@functools.cache
+def state_dim(task: str) -> int:
+    """Length of ``task``'s state vector (``obs = "state"``): dm_control's observation spec, summed."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+    domain, name = TASKS[task]
+    spec = suite.load(domain, name).observation_spec()
+    return int(sum(int(np.prod(v.shape)) for v in spec.values()))
+
+
 def make_env(task: str, background: str = "none", *, image_size: int = 64, action_repeat: int = 2,
              seed: int = 0, split: str = "train", video_dir: str | os.PathLike | None = None,
              mask_mode: str = "segmentation", episode_steps: int = 1000, camera: int | None = None,
-             shadows: bool = False, clips: str = "natural", jump_p: float = 0.5) -> PixelEnv:
+             shadows: bool = False, clips: str = "natural", jump_p: float = 0.5, obs: str = "pixels") -> PixelEnv:
     """Build a :class:`PixelEnv`; see docs/ENVIRONMENTS.md for every argument (``jump_p``: the ``dial``
-    background's jump probability per step)."""
+    background's jump probability per step; ``obs = "state"``: the step's ``obs`` is the task's state vector,
+    the frame is still rendered for its mask)."""
     return PixelEnv(task, background, image_size=image_size, action_repeat=action_repeat, seed=seed,
-                    split=split, video_dir=video_dir, mask_mode=mask_mode,
-                    episode_steps=episode_steps, camera=camera, shadows=shadows, clips=clips, jump_p=jump_p)
+                    split=split, video_dir=video_dir, mask_mode=mask_mode, episode_steps=episode_steps,
+                    camera=camera, shadows=shadows, clips=clips, jump_p=jump_p, obs=obs)
 
 
 def render_with_background(env: PixelEnv, state: np.ndarray,

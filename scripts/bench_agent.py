@@ -35,9 +35,15 @@ COMPILE = ("none", "observe", "imagine", "both")
 
 
 def fake_batch(cfg, action_dim: int) -> dict[str, torch.Tensor]:
+    """A random batch of the config's shape: uint8 frames, or state vectors where ``env.obs = state``."""
     b, t = cfg.train.batch, cfg.train.seq_len
-    return {"obs": torch.randint(0, 256, (b, t, cfg.env.image_size, cfg.env.image_size, 3), dtype=torch.uint8),
-            "action": torch.rand(b, t, action_dim) * 2 - 1, "reward": torch.rand(b, t)}
+    if cfg.env.obs == "state":
+        from tpc_core.envs.dmc import state_dim
+
+        obs = torch.randn(b, t, state_dim(cfg.env.task))
+    else:
+        obs = torch.randint(0, 256, (b, t, cfg.env.image_size, cfg.env.image_size, 3), dtype=torch.uint8)
+    return {"obs": obs, "action": torch.rand(b, t, action_dim) * 2 - 1, "reward": torch.rand(b, t)}
 
 
 def parse_shape(text: str) -> tuple[int, int]:

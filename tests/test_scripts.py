@@ -363,12 +363,14 @@ def test_bench_agent_times_each_screen_candidate_against_its_base(scripts, capsy
                      '"train.device" = "cpu"\n'
                      '[[run]]\nname = "base_tpc_s0"\nmethod = "tpc"\nseed = 0\n'
                      '[[run]]\nname = "trunc_tpc_s0"\nmethod = "tpc"\nseed = 0\n"model.actor_dist" = "trunc_normal"\n'
-                     '[[run]]\nname = "trunc_tpc_s1"\nmethod = "tpc"\nseed = 1\n"model.actor_dist" = "trunc_normal"\n')
+                     '[[run]]\nname = "trunc_tpc_s1"\nmethod = "tpc"\nseed = 1\n"model.actor_dist" = "trunc_normal"\n'
+                     '[[run]]\nname = "state_tpc_s0"\nmethod = "tpc"\nseed = 0\n"env.obs" = "state"\n')
     monkeypatch.setattr("sys.argv", ["bench_agent.py", "--screen", str(sweep), "--methods", "tpc", "--repeats", "3",
                                      "--threads", "1"])
     bench.main()
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("tpc ")]
-    assert [r[1] for r in rows] == ["base", "trunc"] and rows[0][-1] == "1.00x"
+    assert [r[1] for r in rows] == ["base", "trunc", "state"] and rows[0][-1] == "1.00x"
+    assert rows[2][2] == "fp32"  # a batch of state vectors for the true-state diagnosis, its MLPs in fp32
     assert float(rows[1][3]) > 0 and rows[1][-1].endswith("x")
 
 

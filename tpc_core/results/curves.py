@@ -26,8 +26,9 @@ from .blocks import rewrite_block
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Config fields that do not change a run's setting: runs that differ only in these are seeds of one setting
-#: (precision is the machine's speed choice, tpc_core.precision; not part of the algorithm).
-NOT_SETTING = ("steps", "device", "threads", "precision", "seed")
+#: (precision is the machine's speed choice, tpc_core.precision; the evaluation episodes only how well a curve is
+#: measured: neither is part of the algorithm).
+NOT_SETTING = ("steps", "device", "threads", "precision", "seed", "eval_episodes")
 #: Dreamer's published evaluation returns (danijar/dreamer ``scores/dreamer.json``, 5 seeds per task, MIT
 #: licence; see ``assets/published/README.md``).
 PUBLISHED_DREAMER = ROOT / "assets" / "published" / "dreamer_v1_scores.json"

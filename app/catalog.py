@@ -225,7 +225,7 @@ class Catalog:
                 raise AppError(f"{info.name}: {e}".replace(info.path + ": ", "")) from e
             except (RuntimeError, ValueError, KeyError, TypeError) as e:
                 raise AppError(f"{info.name}: incompatible checkpoint ({e})") from e
-            if getattr(agent.cfg.env, "obs", "pixels") == "state":
+            if agent.cfg.env.obs == "state":
                 raise AppError(f"{info.name}: trained on the task's state vector (env.obs = state, a diagnosis "
                                "of the behaviour learner), not on frames: the app shows agents that see pixels")
             for p in agent.parameters():

@@ -150,7 +150,7 @@ def shift_under_redraw(agent: Agent, env_cfg: EnvConfig, physics: np.ndarray, ac
 def require_pixels(agent: Agent) -> None:
     """ValueError for an agent that sees the task's state vector (``env.obs = state``, a diagnosis): what the
     analyses filter, re-render and reconstruct are frames."""
-    if getattr(agent.cfg.env, "obs", "pixels") == "state":
+    if agent.cfg.env.obs == "state":
         raise ValueError("this agent sees the task's state vector (env.obs = state, a diagnosis of the behaviour "
                          "learner), not frames: the latent analyses, probes and re-rendering need a pixel agent")
 

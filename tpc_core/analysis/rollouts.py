@@ -18,6 +18,7 @@ from ..config import EnvConfig
 from ..nets import preprocess
 from ..rollout import env_from_config, run_episodes
 from ..rssm import Latent
+from .latents import background_sensitivity
 
 POLICIES = ("agent", "random")
 
@@ -138,7 +139,6 @@ def shift_under_redraw(agent: Agent, env_cfg: EnvConfig, physics: np.ndarray, ac
     apart different states lie (:func:`~tpc_core.analysis.latents.background_sensitivity`'s ratio; 0 = ignores
     the background). The reference is ``reference`` (features already filtered, e.g. of the rollout itself),
     else a render under ``seed``."""
-    from .latents import background_sensitivity
 
     def feat(s: int) -> np.ndarray:
         return filter_frames(agent, rerender(env_cfg, physics, background, split, s)[0], actions).feat()
@@ -157,8 +157,8 @@ def require_pixels(agent: Agent) -> None:
 
 def obs_inputs(agent: Agent, frames: np.ndarray, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Conv embeddings ``(..., E)`` and posterior inputs ``(..., X)`` (the code E(o_t) for a deterministic
-    posterior, the embedding for a stochastic one) of uint8 frames ``(..., H, W, 3)``."""
-    require_pixels(agent)
+    posterior, the embedding for a stochastic one) of uint8 frames ``(..., H, W, 3)`` (a pixel agent: its caller,
+    :func:`filter_frames`, checks)."""
     flat = frames.reshape(-1, *frames.shape[-3:])
     embeds, inputs = [], []
     with torch.no_grad():

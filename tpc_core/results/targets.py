@@ -26,7 +26,7 @@ from ..card import machine_summary
 from ..checkpoint import CheckpointError, read_card
 from ..config import make_config
 from .blocks import publish
-from .claims import CORPUS, PAPER_VIDEO_REWARD, final_returns
+from .claims import CORPUS, PAPER_VIDEO_REWARD, _stat, final_returns
 from .evaluation import RESULTS, comparable, load_results
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -89,14 +89,6 @@ def checks(new: Path, old: Path, results: dict[str, dict]) -> list[tuple[str, st
         got = [_stat(final_returns(folder, results, **kw).get(key)) for folder in (new, old)]
         rows.append((label, *got))
     return rows
-
-
-def _stat(runs: list[tuple[float, int]] | None) -> str:
-    if not runs:
-        return "not trained yet"
-    values = [r for r, _ in runs]
-    episodes = "/".join(str(e) for e in sorted({e for _, e in runs}))
-    return f"{np.mean(values):.1f} (n={len(values)}, {episodes} episodes each)"
 
 
 def wall_times(new: Path) -> list[tuple[str, float, int, str]]:

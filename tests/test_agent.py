@@ -184,6 +184,23 @@ def test_actor_entropy_bonus_is_added_to_every_return_and_pulls_a_saturated_acto
     assert after["actor/mean_abs"] < 1.0 and after["actor/mode_abs"] < 0.9
 
 
+def test_actor_diagnostics_report_the_executed_mode_for_each_distribution():
+    """``actor/mode_abs`` is the |action| that :meth:`Actor.mode` executes: for the truncated Normal the mean
+    itself (already in [-1, 1]), for the tanh Normal tanh of the pre-squash mean."""
+    from tpc_core.nets import Actor
+
+    torch.manual_seed(0)
+    feat = torch.randn(64, 6)
+    for kind in ("trunc_normal", "tanh_normal"):
+        actor = Actor(6, 1, 16, 2, kind=kind)
+        with torch.no_grad():  # saturated: the mean at its bound
+            actor.net[-1].bias[0] = 40.0
+        stats = actor.stats(feat)
+        executed = actor.mode(feat).abs().mean().item()
+        assert abs(stats["actor/mode_abs"] - executed) < 1e-6, kind
+        assert executed > 0.99, kind
+
+
 def test_train_step_with_entropy_bonus_logs_it(fake_batch):
     torch.manual_seed(0)
     cfg = make_config("debug", "tpc", behavior={"actor_entropy": 0.01})

@@ -237,13 +237,13 @@ class Actor(nn.Module):
     def forward(self, feat: torch.Tensor) -> Distribution:
         return self.dist(*self.params(feat))
 
-    @staticmethod
-    def summarize(mean: torch.Tensor, std: torch.Tensor) -> dict[str, float]:
-        """Saturation diagnostics: mean |mean| (tanh_normal: pre-squash, 5 = saturated), mean std, mean |mode
-        action|."""
+    def summarize(self, mean: torch.Tensor, std: torch.Tensor) -> dict[str, float]:
+        """Saturation diagnostics of :meth:`params`' output: mean |mean| (tanh_normal: pre-squash, 5 = saturated;
+        trunc_normal: in [0, 1]), mean std, mean |mode action| (the ``tanh`` mode of :meth:`mode`)."""
         mean, std = mean.detach(), std.detach()
+        mode = mean.clamp(-1, 1) if self.kind == "trunc_normal" else torch.tanh(mean)
         return {"actor/mean_abs": float(mean.abs().mean()), "actor/std": float(std.mean()),
-                "actor/mode_abs": float(torch.tanh(mean).abs().mean())}
+                "actor/mode_abs": float(mode.abs().mean())}
 
     @torch.no_grad()
     def stats(self, feat: torch.Tensor) -> dict[str, float]:

@@ -241,9 +241,13 @@ class Actor(nn.Module):
         """Saturation diagnostics of :meth:`params`' output: mean |mean| (tanh_normal: pre-squash, 5 = saturated;
         trunc_normal: in [0, 1]), mean std, mean |mode action| (the ``tanh`` mode of :meth:`mode`)."""
         mean, std = mean.detach(), std.detach()
-        mode = mean.clamp(-1, 1) if self.kind == "trunc_normal" else torch.tanh(mean)
         return {"actor/mean_abs": float(mean.abs().mean()), "actor/std": float(std.mean()),
-                "actor/mode_abs": float(mode.abs().mean())}
+                "actor/mode_abs": float(self.tanh_mode(mean).abs().mean())}
+
+    def tanh_mode(self, mean: torch.Tensor) -> torch.Tensor:
+        """The deterministic action of :meth:`params`' mean: tanh of it (tanh_normal), or the mean clipped to
+        [-1, 1] (trunc_normal: its mode)."""
+        return mean.clamp(-1, 1) if self.kind == "trunc_normal" else torch.tanh(mean)
 
     @torch.no_grad()
     def stats(self, feat: torch.Tensor) -> dict[str, float]:
@@ -257,7 +261,7 @@ class Actor(nn.Module):
         as the authors' and Dreamer's code approximate the mode."""
         mean, std = self.params(feat)
         if how == "tanh":
-            return mean.clamp(-1, 1) if self.kind == "trunc_normal" else torch.tanh(mean)
+            return self.tanh_mode(mean)
         if how != "samples":
             raise ValueError(f"mode must be tanh or samples; got {how!r}")
         dist = self.dist(mean, std)

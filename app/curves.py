@@ -33,6 +33,7 @@ class Group:
     label: str
     method: str
     infos: list[CheckpointInfo]
+    episodes: set[int]  # episodes per evaluation in the seeds' runs (``train.eval_episodes``)
 
     def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(env steps, mean, std, seeds)`` at every evaluated step (the seeds evaluated there)."""
@@ -61,6 +62,12 @@ def _key(card: TrainingCard) -> str:
         return f"{card.method}/{card.background}/{id(card)}"
 
 
+def _eval_episodes(card: TrainingCard) -> int:
+    """Episodes per evaluation of the card's run (1, the paper's, for a card without the field)."""
+    value = card.config.get("train", {}).get("eval_episodes", 1)
+    return value if isinstance(value, int) else 1
+
+
 def groups(catalog: Catalog, infos: Sequence[CheckpointInfo]) -> tuple[list[Group], list[str]]:
     """The checkpoints grouped by setting (seeds together), and the names of those with no evaluation to
     draw (world-model-only runs, whose actor never trained, and runs stopped before their first one)."""
@@ -70,11 +77,13 @@ def groups(catalog: Catalog, infos: Sequence[CheckpointInfo]) -> tuple[list[Grou
         if info.world_model_only or not info.eval_returns:
             skipped.append(info.name)
             continue
-        key = _key(catalog.card(info.path))
+        card = catalog.card(info.path)
+        key = _key(card)
         if key not in found:
             label = f"{info.method} · bg {info.background} · λ4={info.reward_scale:g} · {info.preset}"
-            found[key] = Group(label, info.method, [])
+            found[key] = Group(label, info.method, [], set())
         found[key].infos.append(info)
+        found[key].episodes.add(_eval_episodes(card))
     headlines = [g.label for g in found.values()]
     for headline in set(headlines):  # settings with the same headline: name the fields they differ in
         same = [(k, g) for k, g in found.items() if g.label == headline]
@@ -117,7 +126,7 @@ def learning_curves(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, 
         color = METHOD_COLORS.get(g.method) if sum(h.method == g.method for h in found) == 1 else None
         _band(fig, x / 1000, mean, std, color or next(palette), g.label, text=[f"(n={k})" for k in n])
         rows.append(f"| {g.label} | {x[-1] / 1000:g}k | {mean[-1]:.1f}" + (f" ± {std[-1]:.1f}" if n[-1] > 1 else "")
-                    + f" | {', '.join(i.name for i in g.infos)} |")
+                    + f" | {'/'.join(map(str, sorted(g.episodes)))} | {', '.join(i.name for i in g.infos)} |")
     published = published_dreamer(task)
     note = "no published Dreamer curve for this task"
     if published is not None:

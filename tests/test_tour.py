@@ -146,9 +146,12 @@ def test_learning_curves_name_what_tells_two_presets_apart(ctx, folder):
     config = json.loads(json.dumps(card.config))
     config["behavior"]["return_norm"] = "percentile"
     config["behavior"]["actor_entropy"] = 3e-4
+    config["train"]["eval_episodes"] = 5
     new = recard(folder / "debug_tpc.safetensors", folder / "other" / "debug_tpc_new.safetensors", config=config)
     try:
-        fig, _ = h.learning_curves(ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_tpc_new")])
+        fig, status = h.learning_curves(ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_tpc_new")])
+        episodes = {row.split(" | ")[-2] for row in status.splitlines() if row.startswith("| tpc")}
+        assert episodes == {"1", "5"}, status  # the episodes per evaluation of each preset's runs
         names = sorted(t.name for t in fig.data if t.name and t.name.startswith("tpc"))
         old_entropy = card.config["behavior"]["actor_entropy"]
         assert names == sorted([

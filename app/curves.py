@@ -143,8 +143,8 @@ def learning_curves(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, 
     fig.update_xaxes(title_text="env steps (k)")
     fig.update_yaxes(title_text="return")
     status = (f"{len(found)} setting(s) of **{task}**; {note}.\n\n| setting | last evaluation | return (mean ± std "
-              "over seeds; one episode per evaluation) | checkpoints |\n"
-              "|---|---|---|---|\n" + "\n".join(rows))
+              "over seeds) | episodes per evaluation | checkpoints |\n"
+              "|---|---|---|---|---|\n" + "\n".join(rows))
     if skipped:
         status += "\n\nNo evaluation recorded (left out): " + ", ".join(skipped)
     return _style(fig, 420), status

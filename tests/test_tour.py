@@ -152,6 +152,7 @@ def test_learning_curves_name_what_tells_two_presets_apart(ctx, folder):
         fig, status = h.learning_curves(ctx, [path(ctx, "debug_tpc"), path(ctx, "other/debug_tpc_new")])
         episodes = {row.split(" | ")[-2] for row in status.splitlines() if row.startswith("| tpc")}
         assert episodes == {"1", "5"}, status  # the episodes per evaluation of each preset's runs
+        assert "| episodes per evaluation | checkpoints |\n|---|---|---|---|---|\n" in status, status
         names = sorted(t.name for t in fig.data if t.name and t.name.startswith("tpc"))
         old_entropy = card.config["behavior"]["actor_entropy"]
         assert names == sorted([

@@ -9,7 +9,10 @@ per 10k env steps, the 10 episodes of the 40k and 50k evaluations). Read from ea
 exists, else the run's own checkpoint, marked "running"). The verdict follows docs/EXPERIMENTS.md's protocol: a
 candidate helps a method where its lowest seed beats the baseline's highest; hurts where its highest is below
 the baseline's lowest; else it is within the seed spread. ``--out`` writes every run's curve and score as JSON
-(what is committed: the runs themselves stay in runs/).
+(what is committed: the runs themselves stay in runs/). A run whose folder is not on this machine (runs/ stays
+with the machine it trained on) keeps its record from the JSON named by ``--stored`` (default: the ``--out`` file,
+when it exists), so a sweep carried on elsewhere adds to the table instead of dropping what it had. Each record
+names the precision the run trained in and its machines, since runs of one screen may come from different CPUs.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tpc_core.card import machine_summary  # noqa: E402
 from tpc_core.checkpoint import CheckpointError, read_card  # noqa: E402
 from tpc_core.files import write_text  # noqa: E402
 from tpc_core.sweep_file import load_sweep  # noqa: E402
@@ -30,8 +34,9 @@ from tpc_core.sweep_file import load_sweep  # noqa: E402
 NAME = re.compile(r"^(?P<candidate>.+)_(?P<method>[a-z_]+?)_s(?P<seed>\d+)$")
 
 
-def run_records(sweep_path: str | Path, from_steps: int) -> list[dict]:
-    """One record per run of the sweep that has a card: candidate, method, seed, curve, score, state."""
+def run_records(sweep_path: str | Path, from_steps: int, stored: dict[str, dict] | None = None) -> list[dict]:
+    """One record per run of the sweep that has a card: candidate, method, seed, curve, score, state, precision and
+    machines. A run with no card here takes its record from ``stored`` (run name -> record), if it is there."""
     sweep = load_sweep(sweep_path)
     out = []
     for run in sweep.runs:
@@ -46,12 +51,15 @@ def run_records(sweep_path: str | Path, from_steps: int) -> list[dict]:
             except CheckpointError:
                 continue
         if card is None:
+            if stored and run.name in stored:
+                out.append(stored[run.name])
             continue
         curve = [(e.env_steps, e.return_mean, len(e.returns) or 1) for e in card.eval]
         late = [(r, n) for s, r, n in curve if s >= from_steps]
         score = sum(r * n for r, n in late) / sum(n for _, n in late) if late else None
         out.append({"run": run.name, "candidate": m["candidate"], "method": m["method"], "seed": int(m["seed"]),
                     "state": state, "env_steps": card.env_steps, "wall_time_s": round(card.wall_time_s, 1),
+                    "precision": card.precision, "machines": machine_summary(card),
                     "curve": [{"env_steps": s, "return": round(r, 1), "episodes": n} for s, r, n in curve],
                     "score": None if score is None else round(score, 1)})
     return out
@@ -96,8 +104,20 @@ def main() -> None:
     p.add_argument("--from-steps", type=int, default=40_000, help="Evaluations from this many env steps count.")
     p.add_argument("--base", default="base", help="The baseline's candidate name.")
     p.add_argument("--out", help="Write every run's curve and score to this JSON file.")
+    p.add_argument("--stored", help="A JSON written by --out whose records stand for runs not on this machine "
+                                    "(default: the --out file, when it exists).")
     args = p.parse_args()
-    records = run_records(args.sweep, args.from_steps)
+    stored_path = args.stored or (args.out if args.out and Path(args.out).exists() else None)
+    stored = {}
+    if stored_path:
+        try:
+            stored = {r["run"]: r for r in json.loads(Path(stored_path).read_text())["runs"]}
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            sys.exit(f"{stored_path}: not a screen table's JSON ({e})")
+    records = run_records(args.sweep, args.from_steps, stored)
+    kept = [r["run"] for r in records if stored.get(r["run"]) is r]
+    if kept:
+        print(f"kept from {stored_path} ({len(kept)} runs not on this machine): {', '.join(kept)}")
     if not records:
         sys.exit(f"no run of {args.sweep} has a checkpoint yet")
     print(table(records, args.base))

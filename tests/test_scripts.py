@@ -442,7 +442,7 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
     body = "[sweep]\nruns_dir = \"runs/s\"\nexport_dir = \"runs/s/exports\"\n[defaults]\npreset = \"debug\"\n"
     curves = {"base_tpc_s0": (100, 120), "base_tpc_s1": (150, 130), "trunc_tpc_s0": (300, 400),
               "trunc_tpc_s1": (200, 250)}
-    for name in curves:
+    for name in [*curves, "base_tpc_s2"]:  # s2: no folder here, its record stored from another machine
         body += f"\n[[run]]\nname = \"{name}\"\nmethod = \"tpc\"\nseed = {name[-1]}\n"
     (tmp_path / "s.toml").write_text(body)
     agent = Agent(make_config("debug", "tpc"), 1)
@@ -451,7 +451,8 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
                  Evaluation(50_000, at50, 0.0, [at50] * 5)]
         where = tmp_path / "runs/s" / (f"exports/{name}.safetensors" if name != "trunc_tpc_s1" else
                                        f"{name}/checkpoint.safetensors")
-        checkpoint.save(where, agent, {"method": "tpc", "eval": evals, "env_steps": 50_000}, optimizer=False)
+        checkpoint.save(where, agent, {"method": "tpc", "eval": evals, "env_steps": 50_000, "precision": "fp32"},
+                        optimizer=False)
     records = screen.run_records(tmp_path / "s.toml", 40_000)
     by = {r["run"]: r for r in records}
     assert by["base_tpc_s0"]["score"] == 110.0 and by["trunc_tpc_s0"]["score"] == 350.0  # 30k left out
@@ -461,6 +462,14 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
     assert screen.verdict([100, 300], [150, 200]) == "within the seed spread"
     assert screen.verdict([100, 120], [150, 200]) == "hurts (beyond the spread)"
     assert screen.verdict([500], [150, 200]) == "n=1: no verdict"
+    assert by["base_tpc_s0"]["precision"] == "fp32" and "base_tpc_s2" not in by
+    # a stored record stands only for a run with no card here: base_tpc_s0's card wins over its stored record
+    stored = {"base_tpc_s2": {**by["base_tpc_s0"], "run": "base_tpc_s2", "seed": 2, "score": 90.0},
+              "base_tpc_s0": {**by["base_tpc_s0"], "score": -1.0}}
+    again = {r["run"]: r for r in screen.run_records(tmp_path / "s.toml", 40_000, stored)}
+    assert again["base_tpc_s2"]["score"] == 90.0 and again["base_tpc_s0"]["score"] == 110.0
+    assert "| tpc | trunc | s0: 350.0, s1: 225.0 (running) | 287.5 | 2.54x | helps (beyond the spread) |" in \
+        screen.table(list(again.values()))  # the baseline's mean now (110 + 140 + 90) / 3
 
 
 def test_reward_weight_pairs_come_from_the_evaluation_records(tmp_path):

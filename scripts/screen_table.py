@@ -50,8 +50,10 @@ def run_records(sweep_path: str | Path, from_steps: int, stored: dict[str, dict]
             except CheckpointError:
                 continue
         if card is None:
-            if stored and run.name in stored:
-                out.append(stored[run.name])
+            if stored and run.name in stored:  # a run stopped part-way elsewhere is not running here
+                rec = stored[run.name]
+                out.append({**rec, "state": "stopped elsewhere" if rec.get("state") == "running" else rec["state"],
+                            "elsewhere": True})
             continue
         curve = [(e.env_steps, e.return_mean, len(e.returns) or 1) for e in card.eval]
         late = [(r, n) for s, r, n in curve if s >= from_steps]
@@ -67,6 +69,11 @@ def run_records(sweep_path: str | Path, from_steps: int, stored: dict[str, dict]
 def _machines(card) -> str:
     """The CPUs (with their vector extensions) a run trained on, each once, as its metrics' start events name them."""
     return "; ".join(dict.fromkeys(str(m.get("cpu") or m.get("device")) for m in card.machines or [])) or "-"
+
+
+def _state_note(record: dict) -> str:
+    """`` (running)`` or `` (stopped elsewhere)`` after a score whose run has not finished; nothing once exported."""
+    return "" if record["state"] == "exported" else f" ({record['state']})"
 
 
 def verdict(cand: list[float], base: list[float]) -> str:
@@ -92,8 +99,7 @@ def table(records: list[dict], base: str = "base") -> str:
         base_mean = sum(base_scores) / len(base_scores) if base_scores else None
         for c in cands:
             got = [r["score"] for r in scores[c].values() if r["score"] is not None]
-            seeds = ", ".join(f"s{s}: {'-' if r['score'] is None else r['score']}"
-                              f"{' (running)' if r['state'] == 'running' else ''}"
+            seeds = ", ".join(f"s{s}: {'-' if r['score'] is None else r['score']}{_state_note(r)}"
                               for s, r in sorted(scores[c].items()))
             mean = sum(got) / len(got) if got else None
             ratio = f"{mean / base_mean:.2f}x" if mean is not None and base_mean and c != base else "-"
@@ -119,7 +125,7 @@ def main() -> None:
         except (OSError, ValueError, KeyError, TypeError) as e:
             sys.exit(f"{stored_path}: not a screen table's JSON ({e})")
     records = run_records(args.sweep, args.from_steps, stored)
-    kept = [r["run"] for r in records if stored.get(r["run"]) is r]
+    kept = [r["run"] for r in records if r.get("elsewhere")]
     if kept:
         print(f"kept from {stored_path} ({len(kept)} runs not on this machine): {', '.join(kept)}")
     if not records:

@@ -464,10 +464,15 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
     assert screen.verdict([500], [150, 200]) == "n=1: no verdict"
     assert by["base_tpc_s0"]["precision"] == "fp32" and "base_tpc_s2" not in by
     # a stored record stands only for a run with no card here: base_tpc_s0's card wins over its stored record
-    stored = {"base_tpc_s2": {**by["base_tpc_s0"], "run": "base_tpc_s2", "seed": 2, "score": 90.0},
+    stored = {"base_tpc_s2": {**by["base_tpc_s0"], "run": "base_tpc_s2", "seed": 2, "score": 90.0,
+                              "state": "running"},  # stopped part-way on its machine
               "base_tpc_s0": {**by["base_tpc_s0"], "score": -1.0}}
     again = {r["run"]: r for r in screen.run_records(tmp_path / "s.toml", 40_000, stored)}
     assert again["base_tpc_s2"]["score"] == 90.0 and again["base_tpc_s0"]["score"] == 110.0
+    assert again["base_tpc_s2"]["state"] == "stopped elsewhere" and again["base_tpc_s2"]["elsewhere"]
+    assert "elsewhere" not in again["base_tpc_s0"]
+    assert "| tpc | base | s0: 110.0, s1: 140.0, s2: 90.0 (stopped elsewhere) | 113.3 | - | baseline |" in \
+        screen.table(list(again.values()))
     assert "| tpc | trunc | s0: 350.0, s1: 225.0 (running) | 287.5 | 2.54x | helps (beyond the spread) |" in \
         screen.table(list(again.values()))  # the baseline's mean now (110 + 140 + 90) / 3
 

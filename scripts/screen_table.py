@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tpc_core.card import machine_summary  # noqa: E402
 from tpc_core.checkpoint import CheckpointError, read_card  # noqa: E402
 from tpc_core.files import write_text  # noqa: E402
 from tpc_core.sweep_file import load_sweep  # noqa: E402
@@ -60,15 +61,10 @@ def run_records(sweep_path: str | Path, from_steps: int, stored: dict[str, dict]
         score = sum(r * n for r, n in late) / sum(n for _, n in late) if late else None
         out.append({"run": run.name, "candidate": m["candidate"], "method": m["method"], "seed": int(m["seed"]),
                     "state": state, "env_steps": card.env_steps, "wall_time_s": round(card.wall_time_s, 1),
-                    "precision": card.precision, "machines": _machines(card),
+                    "precision": card.precision, "machines": machine_summary(card, flags=True),
                     "curve": [{"env_steps": s, "return": round(r, 1), "episodes": n} for s, r, n in curve],
                     "score": None if score is None else round(score, 1)})
     return out
-
-
-def _machines(card) -> str:
-    """The CPUs (with their vector extensions) a run trained on, each once, as its metrics' start events name them."""
-    return "; ".join(dict.fromkeys(str(m.get("cpu") or m.get("device")) for m in card.machines or [])) or "-"
 
 
 def _state_note(record: dict) -> str:

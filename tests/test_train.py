@@ -71,6 +71,8 @@ def test_resume_continues_step_count_and_replay(tmp_path):
     summary = machine_summary(exported)  # each distinct machine once, without its flags or trademarks
     assert summary.endswith(", 1 thr.") and ";" not in summary and "(" not in summary
     assert summary.split(",")[0].split()[0] in card.machines[0]["cpu"]
+    cpu = card.machines[0]["cpu"].replace("(R)", "").replace("(TM)", "")
+    assert machine_summary(exported, flags=True) == f"{cpu}, 1 thr."  # with its cores and vector extensions
     # another config in the same folder is refused instead of silently mixing runs
     with pytest.raises(SystemExit, match=r"another config: --model.units 8 \(the run's: 16\)\. Use a new"):
         train(make_config("debug", "tpc", model={"units": 8}), out, progress=False, tensorboard=False)

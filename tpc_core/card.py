@@ -149,11 +149,13 @@ def _machines(rows: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
     return out or None
 
 
-def machine_summary(card: TrainingCard) -> str:
-    """The card's machines in a few words (the CPU model and its threads; each distinct one once), or "-"."""
+def machine_summary(card: TrainingCard, flags: bool = False) -> str:
+    """The card's machines in a few words (the CPU model and its threads; each distinct one once), or "-".
+    ``flags`` keeps what the CPU's name carries in parentheses (its cores and vector extensions, e.g. "avx2")."""
     seen: list[str] = []
     for m in card.machines or []:
-        cpu = str(m.get("cpu") or m.get("device") or "?").split(" (")[0].replace("(R)", "").replace("(TM)", "")
+        cpu = str(m.get("cpu") or m.get("device") or "?").replace("(R)", "").replace("(TM)", "")
+        cpu = cpu if flags else cpu.split(" (")[0]
         text = f"{cpu}, {m['threads']} thr." if m.get("threads") else cpu
         if text not in seen:
             seen.append(text)

@@ -10,6 +10,7 @@
     python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
     python scripts/bench_agent.py --methods curl dbc --precisions fp32 --shapes 64x4 128x4  # the SAC baselines
     python scripts/bench_agent.py --screen sweeps/competent_screen.toml --repeats 5   # each candidate's update
+    python scripts/bench_agent.py --presets cpu_v1 cpu --precisions auto --repeats 5   # the old cpu preset and the new
 
 Prints the CPU (model, SIMD flags, whether bf16 is native), this machine's measured matmul rate per dtype,
 then per row: seconds per update (world model alone, full update), updates/s, the FLOPs of one update (torch's
@@ -176,7 +177,8 @@ def screen(path: str, methods: list[str], rounds: int) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="cpu")
+    p.add_argument("--presets", "--preset", nargs="+", default=["cpu"],
+                   help="Presets to time side by side (each row's speed-up is against the first row of its method).")
     p.add_argument("--methods", nargs="+", default=["tpc", "dreamer"])
     p.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["auto", "fp32", "bf16-conv"])
     p.add_argument("--repeats", type=int, default=5)
@@ -203,20 +205,23 @@ def main() -> None:
     info = cpu_info()
     peaks = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
     print(f"cpu: {info.describe()}; native bf16: {'yes' if info.native_bf16 else 'no'}")
-    print(f"preset {args.preset}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
+    print(f"presets {' '.join(args.presets)}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"cuda {torch.cuda.is_available()}")
     print(f"matmul 1024x1024: fp32 {peaks['fp32']:.0f} GFLOP/s, bf16 {peaks['bf16']:.1f} GFLOP/s")
-    print(f"{'method':10s} {'precision':15s} {'batch':>7s} {'negatives':>9s} {'compile':>7s} {'warm s':>7s} "
-          f"{'wm s':>7s} {'full s':>7s} {'upd/s':>6s} {'GFLOP':>6s} {'GFLOP/s':>7s} {'%peak':>5s} {'speed-up':>8s}")
-    for method in args.methods:
-        base, best = None, float("inf")
+    print(f"{'method':10s} {'preset':7s} {'precision':15s} {'batch':>7s} {'negatives':>9s} {'compile':>7s} "
+          f"{'warm s':>7s} {'wm s':>7s} {'full s':>7s} {'upd/s':>6s}"
+          f" {'GFLOP':>6s} {'GFLOP/s':>7s} {'%peak':>5s} {'speed-up':>8s}")
+    for method, preset in itertools.product(args.methods, args.presets):
+        if preset == args.presets[0]:
+            base = None
+        best = float("inf")
         by_precision: dict[str, list[float]] = {}
-        cfg = make_config(args.preset, method)
+        cfg = make_config(preset, method)
         # the preset's set where none is named; Dreamer and CVRL have no InfoNCE set
         sets = [n or cfg.objective.negatives for n in args.negatives] if cfg.objective.name == "tpc" else [None]
         for precision, shape, negatives, comp in itertools.product(args.precisions, args.shapes, sets,
                                                                    args.compile):
-            agent, batch, warm = build(args.preset, method, precision, args.device, shape, negatives, comp)
+            agent, batch, warm = build(preset, method, precision, args.device, shape, negatives, comp)
             wm, full = time_update(agent, batch, args.repeats)
             flops = update_flops(agent, batch)
             base = base or full
@@ -226,7 +231,7 @@ def main() -> None:
             name = precision if precision != "auto" else f"auto={agent.precision.name}"
             peak = peaks["fp32"] if not agent.precision.bf16 else max(peaks.values())
             rate = flops / full / 1e9
-            print(f"{method:10s} {name:15s} {f'{b}x{t}':>7s} {negatives or '-':>9s} {comp:>7s} {warm:7.1f} "
+            print(f"{method:10s} {preset:7s} {name:15s} {f'{b}x{t}':>7s} {negatives or '-':>9s} {comp:>7s} {warm:7.1f} "
                   f"{wm:7.3f} {full:7.3f} {1 / full:6.2f} {flops / 1e9:6.1f} {rate:7.1f} "
                   f"{100 * rate / peak:4.0f}% {base / full:7.2f}x", flush=True)
             if args.profile:
@@ -236,12 +241,12 @@ def main() -> None:
         per_episode = cfg.train.updates_per_episode
         episodes = cfg.train.steps / cfg.env.episode_steps - cfg.train.prefill_episodes
         hours = episodes * per_episode * best / 3600
-        print(f"{'':10s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
+        print(f"{'':10s} {preset:7s} -> {per_episode} updates per episode, {cfg.train.steps} env steps: "
               f"~{hours:.2f} h of updates at the fastest row's speed")
-    print(f"auto resolves to {resolve('auto', 'cpu', workload(make_config(args.preset, 'tpc')))} on this CPU "
+    print(f"auto resolves to {resolve('auto', 'cpu', workload(make_config(args.presets[0], 'tpc')))} on this CPU "
           "(a tpc update's workload)")
-    for method in args.methods:
-        print(f"acting ({method}): {time_acting(args.preset, method, 200):.0f} agent steps/s (policy only)")
+    for method, preset in itertools.product(args.methods, args.presets):
+        print(f"acting ({method}, {preset}): {time_acting(preset, method, 200):.0f} agent steps/s (policy only)")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ import torch
 
 from tpc_core import behavior
 from tpc_core.agent import Agent
-from tpc_core.config import METHODS, make_config, to_dict
+from tpc_core.cli_config import flatten
+from tpc_core.config import METHODS, MODEL_FREE, make_config, setting, to_dict
 from tpc_core.nets import Actor, TruncatedNormal
 
 #: The `paper` preset of every method as it was before these options existed (written by the commit before them).
@@ -38,6 +39,26 @@ def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
         assert cfg.behavior.critic_ema == 0 and cfg.behavior.critic_reg == 0 and cfg.objective.kl_balance == 0
         assert cfg.model.norm_act == "elu" and cfg.model.gru == "gru"
         assert cfg.model.reward_head == "gaussian" and cfg.model.value_head == "mse"
+
+
+def test_the_cpu_preset_is_cpu_v1_with_the_screens_changes_and_the_old_checkpoints_are_cpu_v1_runs():
+    """``cpu`` differs from ``cpu_v1`` (the preset of every checkpoint before issue 41) in the changes the
+    competent-agents screen kept, and nowhere else; a shipped checkpoint (its card, of version 4, says "cpu")
+    reads as a ``cpu_v1`` run, the setting that sweeps/shipped.toml builds."""
+    from tpc_core.checkpoint import read_card
+    from tpc_core.sweep_file import load_sweep
+
+    for method in set(METHODS) - set(MODEL_FREE):
+        new, old = flatten(to_dict(make_config("cpu", method))), flatten(to_dict(make_config("cpu_v1", method)))
+        assert {k for k in new if new[k] != old[k]} == {"preset", "model.reward_head", "model.value_head"}, method
+        assert new["model.reward_head"] == new["model.value_head"] == "twohot"
+    root = Path(__file__).resolve().parent.parent
+    runs = [r for r in load_sweep(root / "sweeps" / "shipped.toml").runs if r.replay is None]
+    assert runs
+    for run in runs:
+        card = read_card(root / run.export)
+        assert card.version == 5 and card.preset == card.config["preset"] == run.config.preset == "cpu_v1"
+        assert setting(card.config) == setting(to_dict(run.config)), run.name
 
 
 def test_truncated_normal_stays_in_bounds_integrates_to_one_and_has_the_closed_form_mean():

@@ -290,6 +290,11 @@ def test_training_card_round_trip_and_cards_of_version_1():
         TrainingCard.from_dict({**v1, "bogus": 1})
     with pytest.raises(ValueError, match="newer"):
         TrainingCard.from_dict({**v1, "version": CARD_VERSION + 1})
+    # a card of before version 5 named the first cpu preset "cpu": it reads as cpu_v1, card and config alike
+    cpu = TrainingCard.for_config(make_config("cpu", "tpc")).to_dict()
+    v4 = TrainingCard.from_dict({**cpu, "version": 4})
+    assert v4.preset == v4.config["preset"] == "cpu_v1" and v4.config["model"] == cpu["config"]["model"]
+    assert TrainingCard.from_dict(cpu).preset == "cpu" and cpu["config"]["preset"] == "cpu"
 
 
 def test_every_shipped_checkpoint_passes_every_check_of_loading():

@@ -349,10 +349,11 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
                                      "--threads", "1", "--device", "cpu"])
     bench.main()
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("tpc ", "dreamer "))]
-    assert [(r[0], r[3]) for r in rows] == [("tpc", "step"), ("tpc", "batch"), ("dreamer", "-")]
-    assert rows[0][-1] == "1.00x" and rows[2][-1] == "1.00x" and all(float(r[7]) > 0 for r in rows)
+    assert [(r[0], r[1], r[4]) for r in rows] == [("tpc", "debug", "step"), ("tpc", "debug", "batch"),
+                                                  ("dreamer", "debug", "-")]
+    assert rows[0][-1] == "1.00x" and rows[2][-1] == "1.00x" and all(float(r[8]) > 0 for r in rows)
     # FLOPs counted and the achieved rate reported against the measured peak
-    assert all(float(r[9]) > 0 and float(r[10]) > 0 and r[11].endswith("%") for r in rows)
+    assert all(float(r[10]) > 0 and float(r[11]) > 0 and r[12].endswith("%") for r in rows)
 
 
 def test_bench_agent_times_each_screen_candidate_against_its_base(scripts, capsys, monkeypatch, tmp_path):
@@ -410,7 +411,7 @@ def test_bench_agent_accepts_auto_and_prints_the_machine(scripts, capsys, monkey
     out = capsys.readouterr().out
     assert "native bf16:" in out and "matmul 1024x1024: fp32" in out and "auto resolves to" in out
     rows = [line.split() for line in out.splitlines() if line.startswith("tpc ")]
-    assert rows[0][1].startswith("auto=") and rows[1][1] == "fp32"
+    assert rows[0][1] == "debug" and rows[0][2].startswith("auto=") and rows[1][2] == "fp32"
 
 
 def test_fit_probes_add_keeps_the_stored_rows(scripts, tmp_path, monkeypatch, capsys):

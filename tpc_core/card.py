@@ -17,7 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CARD_VERSION = 4
+CARD_VERSION = 5
+#: Presets renamed since a card version: cards before version 5 called the first cpu preset ``cpu`` (issue 41
+#: gave that name to the competent preset and the old one the name ``cpu_v1``).
+RENAMED_PRESETS = {5: {"cpu": "cpu_v1"}}
 #: What a card keeps of a run's ``metrics.jsonl`` (:func:`history_from_metrics`): every logged key with one of
 #: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``, and the actor's saturation
 #: diagnostics ``actor/*``, so that a policy stuck at the squash's ends shows in a shipped card) and these keys.
@@ -88,6 +91,11 @@ class TrainingCard:
             raise ValueError(f"training card version {version} is newer than this code's {CARD_VERSION}")
         if version == 1:  # the marker of a world-model-only run was its replay provenance
             data.setdefault("world_model_only", bool(data.get("replay_provenance")))
+        for since, names in RENAMED_PRESETS.items():
+            if version < since and data.get("preset") in names:
+                data["preset"] = names[data["preset"]]
+                if isinstance(data.get("config"), dict) and "preset" in data["config"]:
+                    data["config"] = {**data["config"], "preset": data["preset"]}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - names
         if unknown:

@@ -278,8 +278,9 @@ def _paper() -> Config:
                   train=TrainConfig(steps=1_000_000, precision="auto"))
 
 
-def _cpu() -> Config:
-    """The default on 2 CPU cores: 100k env steps of cartpole in about an hour (docs/RESULTS.md, Speed).
+def _cpu_v1() -> Config:
+    """The first ``cpu`` preset, that every checkpoint before the competent-agents screen (issue 41) was trained
+    with: 100k env steps of cartpole in about an hour on 2 CPU cores (docs/RESULTS.md, Speed).
 
     - ``train.precision = auto`` (:mod:`tpc_core.precision`): the fastest precision of this machine.
     - conv depth 16, 200-unit heads, batch 32 x 32, imagination from 256 sampled start states, 70 updates per
@@ -292,13 +293,23 @@ def _cpu() -> Config:
     The measurements behind each choice, and the alternatives tried: docs/EXPERIMENTS.md, "The cpu preset".
     """
     return Config(
-        preset="cpu",
+        preset="cpu_v1",
         env=EnvConfig(clips="natural"),
         objective=ObjectiveConfig(negatives="batch"),
         model=ModelConfig(depth=16, units=200),
         behavior=BehaviorConfig(start_states=256, actor_entropy=0.01),
         train=TrainConfig(batch=32, seq_len=32, updates_per_episode=70, precision="auto", threads=2),
     )
+
+
+def _cpu() -> Config:
+    """The default on 2 CPU cores: ``cpu_v1`` with the changes the competent-agents screen kept (issue 41;
+    docs/EXPERIMENTS.md, "Competent agents at CPU scale"), shared by every world-model method:
+
+    - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
+      seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1).
+    """
+    return replace(_cpu_v1(), preset="cpu", model={"reward_head": "twohot", "value_head": "twohot"})
 
 
 def _debug() -> Config:
@@ -314,7 +325,10 @@ def _debug() -> Config:
     )
 
 
-PRESETS = {"paper": _paper, "cpu": _cpu, "debug": _debug}
+#: ``cpu_v1`` reproduces the checkpoints trained before the competent preset (their cards store every value too).
+PRESETS = {"paper": _paper, "cpu": _cpu, "cpu_v1": _cpu_v1, "debug": _debug}
+#: A preset that shares another's method-specific sizes (Dreamer's batch, the model-free recipes).
+_SIZES_OF = {"cpu_v1": "cpu"}
 
 #: Dreamer's batch: 50 x 50 as published (TPC 250 x 50). On 2 CPU cores its decoder makes an update ~2.6x a TPC
 #: update at batch 32 (1.00 s vs 0.38 s); at 16 x 32 it is 0.51 s, so 100k env steps fit in ~62 min
@@ -493,10 +507,11 @@ def make_config(preset: str = "cpu", method: str = "tpc", **changes: Any) -> Con
         raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     cfg = PRESETS[preset]()
     cfg = replace(cfg, method=method, objective=dict(METHODS[method]), **_METHOD_EXTRAS.get(method, {}))
-    if method == "dreamer" and preset in _DREAMER_BATCH:
-        cfg = replace(cfg, train={"batch": _DREAMER_BATCH[preset]})
+    sizes = _SIZES_OF.get(preset, preset)
+    if method == "dreamer" and sizes in _DREAMER_BATCH:
+        cfg = replace(cfg, train={"batch": _DREAMER_BATCH[sizes]})
     if method in MODEL_FREE:
-        cfg = replace(cfg, **_SAC_PRESETS[preset][method])
+        cfg = replace(cfg, **_SAC_PRESETS[sizes][method])
     cfg = replace(cfg, **changes) if changes else cfg
     return validate(cfg)
 
@@ -534,8 +549,10 @@ def setting(data: dict[str, Any], ignore: tuple[str, ...] = ("steps", "device", 
     behaviour before the field) and without the ``train`` fields named in ``ignore``: two runs with equal
     settings differ only in those (add ``"seed"`` to compare seeds of one setting). Precision is a speed
     choice of the machine (tpc_core.precision), not part of the algorithm. ``env.clips`` counts only where the
-    background shows bundled clips, ``env.jump_p`` only under the dial background."""
+    background shows bundled clips, ``env.jump_p`` only under the dial background. The preset's name does not
+    count, its values do: a ``cpu`` run from before the competent preset equals the same run on ``cpu_v1``."""
     out = json.loads(json.dumps(to_dict(from_dict(data))))
+    out.pop("preset")
     for key in ignore:
         out["train"].pop(key)
     if out["env"]["background"] not in CLIP_BACKGROUNDS or out["env"]["video_dir"] is not None:

@@ -8,11 +8,12 @@ run's screen score is the mean of its evaluations from ``--from-steps`` env step
 per 10k env steps, the 10 episodes of the 40k and 50k evaluations). Read from each run's card (the export if it
 exists, else the run's own checkpoint, marked "running"). The verdict follows docs/EXPERIMENTS.md's protocol: a
 candidate helps a method where its lowest seed beats the baseline's highest; hurts where its highest is below
-the baseline's lowest; else it is within the seed spread. ``--out`` writes every run's curve and score as JSON
-(what is committed: the runs themselves stay in runs/). A run whose folder is not on this machine (runs/ stays
-with the machine it trained on) keeps its record from the JSON named by ``--stored`` (default: the ``--out`` file,
-when it exists), so a sweep carried on elsewhere adds to the table instead of dropping what it had. Each record
-names the precision the run trained in and its machines, since runs of one screen may come from different CPUs.
+the baseline's lowest; else it is within the seed spread (which one seed between the two already decides).
+``--out`` writes every run's curve and score as JSON (what is committed: the runs themselves stay in runs/). A
+run whose folder is not on this machine (runs/ stays with the machine it trained on) keeps its record from the
+JSON named by ``--stored`` (default: the ``--out`` file, when it exists), so a sweep carried on elsewhere adds to
+the table instead of dropping what it had. Each record names the precision the run trained in and its machines,
+since runs of one screen may come from different CPUs.
 """
 
 from __future__ import annotations
@@ -73,15 +74,18 @@ def _state_note(record: dict) -> str:
 
 
 def verdict(cand: list[float], base: list[float]) -> str:
+    """The protocol's verdict on one method. With one seed of the candidate (and two of the baseline) it says
+    what a second seed can still change: "helps" needs every seed above the baseline's highest, "hurts" every
+    seed below its lowest, so a first seed between the two decides "within the seed spread" alone."""
     if not cand or not base:
         return "-"
-    if len(cand) < 2 or len(base) < 2:
+    if len(base) < 2:
         return "n=1: no verdict"
     if min(cand) > max(base):
-        return "helps (beyond the spread)"
+        return "helps (beyond the spread)" if len(cand) > 1 else "n=1: may help (a second seed decides)"
     if max(cand) < min(base):
-        return "hurts (beyond the spread)"
-    return "within the seed spread"
+        return "hurts (beyond the spread)" if len(cand) > 1 else "n=1: may hurt (a second seed decides)"
+    return "within the seed spread" + ("" if len(cand) > 1 else " (n=1: no second seed can change it)")
 
 
 def table(records: list[dict], base: str = "base") -> str:

@@ -462,7 +462,10 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
     assert "| tpc | trunc | s0: 350.0, s1: 225.0 (running) | 287.5 | 2.30x | helps (beyond the spread) |" in text
     assert screen.verdict([100, 300], [150, 200]) == "within the seed spread"
     assert screen.verdict([100, 120], [150, 200]) == "hurts (beyond the spread)"
-    assert screen.verdict([500], [150, 200]) == "n=1: no verdict"
+    assert screen.verdict([500], [150, 200]) == "n=1: may help (a second seed decides)"
+    assert screen.verdict([100], [150, 200]) == "n=1: may hurt (a second seed decides)"
+    assert screen.verdict([170], [150, 200]) == "within the seed spread (n=1: no second seed can change it)"
+    assert screen.verdict([500], [150]) == "n=1: no verdict"
     assert by["base_tpc_s0"]["precision"] == "fp32" and "base_tpc_s2" not in by
     # a stored record stands only for a run with no card here: base_tpc_s0's card wins over its stored record
     stored = {"base_tpc_s2": {**by["base_tpc_s0"], "run": "base_tpc_s2", "seed": 2, "score": 90.0,

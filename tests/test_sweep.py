@@ -418,3 +418,31 @@ def test_the_confirmation_runs_are_the_retraining_sweeps_own():
     assert len(shared) == 7 and [r.name for r in confirm.runs if r.name not in theirs] == ["tpc_cheetah_none_s0"]
     for run in shared:
         assert run.config == theirs[run.name].config and run.out == theirs[run.name].out, run.name
+
+
+def test_the_second_screen_stage_shares_its_baseline_with_the_first():
+    """sweeps/competent_screen_v2.toml screens on the new cpu preset against the first stage's twohot_* runs: the
+    same folders and, value for value, the same settings (cpu_v1 with two-hot heads is the cpu preset), so those
+    runs resume or count in either file; its candidates differ from that baseline in their own changes only."""
+    from tpc_core.cli_config import flatten
+    from tpc_core.config import setting, to_dict
+    from tpc_core.sweep_file import load_sweep
+
+    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    first, second = load_sweep(sweeps / "competent_screen.toml"), load_sweep(sweeps / "competent_screen_v2.toml")
+    assert (first.runs_dir, first.export_dir) == (second.runs_dir, second.export_dir)
+    theirs = {r.name: r for r in first.runs}
+    base = {r.name: r for r in second.runs if r.name.startswith("twohot_")}
+    assert sorted(base) == sorted(f"twohot_{m}_s{s}" for m in ("tpc", "dreamer") for s in (0, 1))
+    for name, run in base.items():
+        assert theirs[name].config.preset == "cpu_v1" and run.config.preset == "cpu"
+        assert setting(to_dict(run.config)) == setting(to_dict(theirs[name].config)) and run.out == theirs[name].out
+    assert not set(theirs) & (set(r.name for r in second.runs) - set(base))  # no candidate run in both files
+    for run in second.runs:
+        if run.name in base:
+            continue
+        ref = base[f"twohot_{run.config.method}_s{run.config.train.seed}"].config
+        a, b = flatten(setting(to_dict(run.config))), flatten(setting(to_dict(ref)))
+        changed = {k for k in a if a[k] != b[k]}
+        assert changed and changed <= {"train.batch", "train.seq_len", "train.updates_per_episode",
+                                       "train.pretrain_updates", "behavior.start_states"}, run.name

@@ -308,8 +308,11 @@ def _cpu() -> Config:
 
     - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
       seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1).
+    - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
+      up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
     """
-    return replace(_cpu_v1(), preset="cpu", model={"reward_head": "twohot", "value_head": "twohot"})
+    return replace(_cpu_v1(), preset="cpu", model={"reward_head": "twohot", "value_head": "twohot"},
+                   train={"eval_episodes": 5})
 
 
 def _debug() -> Config:

@@ -307,7 +307,8 @@ def _cpu() -> Config:
     docs/EXPERIMENTS.md, "Competent agents at CPU scale"), shared by every world-model method:
 
     - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
-      seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1).
+      seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1), and both
+      Dreamer seeds (225.9, 165.1 against 123.1, 74.2).
     - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
       up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
     """

@@ -21,6 +21,7 @@ from app.catalog import AppError, Catalog, CheckpointInfo
 from app.figures import METHOD_COLORS, _style
 from tpc_core.card import TrainingCard
 from tpc_core.config import setting
+from tpc_core.results import preset_curves
 from tpc_core.results.curves import NOT_SETTING, differences, published_dreamer
 
 MAX_CURVES = 8  # checkpoints per request
@@ -34,6 +35,7 @@ class Group:
     method: str
     infos: list[CheckpointInfo]
     episodes: set[int]  # episodes per evaluation in the seeds' runs (``train.eval_episodes``)
+    config: dict | None = None  # the first seed's stored config (what finds the old preset's curve)
 
     def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(env steps, mean, std, seeds)`` at every evaluated step (the seeds evaluated there)."""
@@ -81,7 +83,7 @@ def groups(catalog: Catalog, infos: Sequence[CheckpointInfo]) -> tuple[list[Grou
         key = _key(card)
         if key not in found:
             label = f"{info.method} · bg {info.background} · λ4={info.reward_scale:g} · {info.preset}"
-            found[key] = Group(label, info.method, [], set())
+            found[key] = Group(label, info.method, [], set(), card.config)
         found[key].infos.append(info)
         found[key].episodes.add(_eval_episodes(card))
     headlines = [g.label for g in found.values()]
@@ -107,12 +109,17 @@ def _band(fig: go.Figure, x: np.ndarray, mean: np.ndarray, std: np.ndarray, colo
                              text=text, hovertemplate="%{x:.0f}k steps: %{y:.1f} %{text}<extra></extra>"))
 
 
-def learning_curves(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, str]:
+def learning_curves(catalog: Catalog, paths: Sequence[str],
+                    stored: dict[str, dict] | None = None) -> tuple[go.Figure, str]:
     """Evaluation return against env steps for the checkpoints ``paths`` (1 to :data:`MAX_CURVES`, one task),
-    mean +- std over the seeds of each setting, and Dreamer's published curve up to just past the longest run."""
+    mean +- std over the seeds of each setting, and Dreamer's published curve up to just past the longest run.
+    Beside each setting of the ``cpu`` preset, dotted, the same setting's curve on the old preset ``cpu_v1``
+    where one is stored (``stored``: :func:`tpc_core.results.preset_curves.load`, by default its file), so the
+    two presets show side by side after the old checkpoints have left."""
     infos = catalog.infos(list(paths), 1, MAX_CURVES)
     task = _one_task(infos)
     found, skipped = groups(catalog, infos)
+    stored = preset_curves.load() if stored is None else stored
     if not found:
         raise AppError("none of the selected checkpoints recorded an evaluation (" + ", ".join(skipped)
                        + "): world-model-only runs never trained an actor, and a run evaluates every 10k env steps")
@@ -127,6 +134,16 @@ def learning_curves(catalog: Catalog, paths: Sequence[str]) -> tuple[go.Figure, 
         _band(fig, x / 1000, mean, std, color or next(palette), g.label, text=[f"(n={k})" for k in n])
         rows.append(f"| {g.label} | {x[-1] / 1000:g}k | {mean[-1]:.1f}" + (f" ± {std[-1]:.1f}" if n[-1] > 1 else "")
                     + f" | {'/'.join(map(str, sorted(g.episodes)))} | {', '.join(i.name for i in g.infos)} |")
+        old = preset_curves.reference(g.config or {}, stored)
+        if old is not None:
+            ox = np.asarray(old["env_steps"], float)
+            longest = max(longest, ox.max())
+            label = f"the same on {preset_curves.OLD} (stored curve, n={max(old['seeds'])})"
+            _band(fig, ox / 1000, np.asarray(old["mean"]), np.asarray(old["std"]), color or "#7f7f7f",
+                  f"{g.method}: {label}", dash="dot", text=[f"(n={k})" for k in old["seeds"]])
+            rows.append(f"| {g.label}: {label} | {ox[-1] / 1000:g}k | {old['mean'][-1]:.1f}"
+                        + (f" ± {old['std'][-1]:.1f}" if old["seeds"][-1] > 1 else "")
+                        + f" | - | {', '.join(old['checkpoints'])} (stored in assets/curves) |")
     published = published_dreamer(task)
     note = "no published Dreamer curve for this task"
     if published is not None:

@@ -374,3 +374,65 @@ def test_the_theory_step_shows_the_dial_once_it_is_measured(folder, tmp_path):
     values = h.tour_settings(ctx, "theory")
     assert values["tab"] == "probes" and values["probes-background"] == "dial@0"
     assert values["probes-checkpoints"] == [str(model)]
+
+
+def test_the_old_presets_curves_are_stored_and_drawn_beside_the_same_run_on_the_new_preset(tmp_path):
+    """``preset_curves`` stores the cpu_v1 runs' curves (seeds averaged per setting); the Learning curves tab
+    draws the stored curve, dotted, beside a cpu run of the same setting, and nothing beside one without."""
+    from app import curves as app_curves
+    from tpc_core.agent import Agent
+    from tpc_core.cli_config import put
+    from tpc_core.config import from_dict, make_config, replace, to_dict
+    from tpc_core.results import preset_curves as pc
+
+    new = replace(make_config("debug", "tpc", model={"reward_head": "twohot", "value_head": "twohot"},
+                              train={"eval_episodes": 5}), preset="cpu")
+    values = to_dict(new)
+    for field, value in pc.preset_changes("tpc").items():  # the same run on the old preset
+        put(values, field, value)
+    old = from_dict({**values, "preset": "cpu_v1"})
+    assert old.model.reward_head == "gaussian" and old.train.eval_episodes == 1
+
+    def save(where: Path, cfg, returns: list[float], seed: int = 0) -> Path:
+        evals = [Evaluation(10_000 * (i + 1), r, 0.0, [r]) for i, r in enumerate(returns)]
+        cfg = replace(cfg, train={"seed": seed})
+        return checkpoint.save(where, Agent(cfg, 1), {"method": "tpc", "eval": evals, "env_steps": 20_000},
+                               optimizer=False)
+
+    save(tmp_path / "old" / "a.safetensors", old, [100.0, 200.0])
+    save(tmp_path / "old" / "seeds" / "b.safetensors", old, [120.0, 260.0], seed=1)
+    doc = pc.store(tmp_path / "old", tmp_path / "stored.json")
+    assert len(doc["curves"]) == 1 and doc["curves"][0]["checkpoints"] == ["a.safetensors", "seeds/b.safetensors"]
+    stored = pc.load(tmp_path / "stored.json")
+    record = next(iter(stored.values()))
+    assert record["mean"] == [110.0, 230.0] and record["std"] == [10.0, 30.0] and record["seeds"] == [2, 2]
+    assert pc.old_key(to_dict(new)) in stored and pc.old_key(to_dict(old)) is None
+    other = to_dict(replace(new, behavior={"horizon": 3}))
+    assert pc.reference(other, stored) is None  # a setting the old preset never ran
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(ValueError, match="not a stored preset-curves file"):
+        pc.load(tmp_path / "bad.json")
+    assert pc.load(tmp_path / "missing.json") == {}
+
+    runs = tmp_path / "new"
+    save(runs / "new_run.safetensors", new, [300.0, 400.0])
+    save(runs / "other_run.safetensors", replace(new, behavior={"horizon": 3}), [50.0, 60.0])
+    catalog = Catalog(runs)
+    paths = [i.path for i in catalog.checkpoints()]
+    fig, status = app_curves.learning_curves(catalog, paths, stored=stored)
+    dotted = [t for t in fig.data if t.name and "cpu_v1 (stored curve, n=2)" in t.name]
+    assert len(dotted) == 1 and dotted[0].line.dash == "dot" and list(dotted[0].y) == [110.0, 230.0]
+    assert "a.safetensors, seeds/b.safetensors (stored in assets/curves)" in status
+    assert sum("stored curve" in row for row in status.splitlines()) == 1
+
+
+def test_the_stored_old_preset_curves_are_the_shipped_checkpoints():
+    """assets/curves/cpu_v1.json holds one curve per setting of the cpu_v1 checkpoints in checkpoints/, each
+    with the checkpoints it averages (what ``python scripts/preset_curves.py`` writes)."""
+    from tpc_core.results import preset_curves as pc
+
+    stored = pc.load()
+    fresh = {json.dumps(r["setting"], sort_keys=True): r for r in pc.collect(pc.ROOT / "checkpoints")}
+    assert stored and set(stored) == set(fresh)
+    for k, record in stored.items():
+        assert record == json.loads(json.dumps(fresh[k])), record["checkpoints"]

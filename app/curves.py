@@ -20,9 +20,8 @@ from plotly.subplots import make_subplots
 from app.catalog import AppError, Catalog, CheckpointInfo
 from app.figures import METHOD_COLORS, _style
 from tpc_core.card import TrainingCard
-from tpc_core.config import setting
 from tpc_core.results import preset_curves
-from tpc_core.results.curves import NOT_SETTING, differences, published_dreamer
+from tpc_core.results.curves import differences, published_dreamer, seed_curve, setting_key
 
 MAX_CURVES = 8  # checkpoints per request
 
@@ -39,14 +38,7 @@ class Group:
 
     def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(env steps, mean, std, seeds)`` at every evaluated step (the seeds evaluated there)."""
-        by_step: dict[int, list[float]] = {}
-        for info in self.infos:
-            for step, ret in info.eval_returns:
-                by_step.setdefault(step, []).append(ret)
-        steps = sorted(by_step)
-        vals = [by_step[s] for s in steps]
-        return (np.array(steps, float), np.array([np.mean(v) for v in vals]), np.array([np.std(v) for v in vals]),
-                np.array([len(v) for v in vals]))
+        return seed_curve(info.eval_returns for info in self.infos)
 
 
 def _one_task(infos: Sequence[CheckpointInfo]) -> str:
@@ -59,7 +51,7 @@ def _one_task(infos: Sequence[CheckpointInfo]) -> str:
 
 def _key(card: TrainingCard) -> str:
     try:
-        return json.dumps(setting(card.config, NOT_SETTING), sort_keys=True)
+        return setting_key(card.config)
     except (KeyError, TypeError, ValueError):  # a hand-made card without a full config: its own setting
         return f"{card.method}/{card.background}/{id(card)}"
 

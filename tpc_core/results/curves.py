@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,25 @@ PUBLISHED_DREAMER = ROOT / "assets" / "published" / "dreamer_v1_scores.json"
 @cache
 def _published(path: Path) -> tuple[dict, ...]:
     return tuple(json.loads(path.read_text()))
+
+
+def setting_key(config: dict[str, Any]) -> str:
+    """A stored config's setting without :data:`NOT_SETTING` (seeds, machine, evaluation protocol) as a canonical
+    string: runs with equal keys are seeds of one setting."""
+    return json.dumps(setting(config, NOT_SETTING), sort_keys=True)
+
+
+def seed_curve(runs: Iterable[Iterable[tuple[int, float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(env steps, mean, std, seeds)`` at every evaluated step of ``runs`` (each a run's ``(env steps,
+    return)`` evaluations), over the runs evaluated there."""
+    by_step: dict[int, list[float]] = {}
+    for evals in runs:
+        for step, ret in evals:
+            by_step.setdefault(int(step), []).append(float(ret))
+    steps = sorted(by_step)
+    vals = [by_step[s] for s in steps]
+    return (np.array(steps, float), np.array([np.mean(v) for v in vals]), np.array([np.std(v) for v in vals]),
+            np.array([len(v) for v in vals]))
 
 
 def published_dreamer(task: str, path: Path = PUBLISHED_DREAMER) -> dict[str, np.ndarray] | None:

@@ -14,16 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from ..checkpoint import CheckpointError, read_card
 from ..cli_config import flatten, put
 from ..config import MODEL_FREE, make_config, setting, to_dict
-from .curves import NOT_SETTING
+from .curves import NOT_SETTING, seed_curve, setting_key
 
 ROOT = Path(__file__).resolve().parents[2]
 OLD, NEW = "cpu_v1", "cpu"
@@ -36,30 +33,22 @@ def preset_changes(method: str, old: str = OLD, new: str = NEW) -> dict[str, Any
     return {k: a[k] for k in a if k != "preset" and a[k] != b[k]}
 
 
-def key(config: dict[str, Any]) -> str:
-    """A stored config's setting (seeds, machine and evaluation protocol left out) as a canonical string."""
-    return json.dumps(setting(config, NOT_SETTING), sort_keys=True)
-
-
 def old_key(config: dict[str, Any], old: str = OLD, new: str = NEW) -> str | None:
-    """The :func:`key` of the same run on preset ``old`` for a config of preset ``new``; None for any other
-    preset, and for the model-free methods (their recipe is not the presets' difference)."""
+    """The :func:`~tpc_core.results.curves.setting_key` of the same run on preset ``old`` for a config of preset
+    ``new``; None for any other preset, and for the model-free methods (their recipe is not the presets'
+    difference)."""
     if config.get("preset") != new or config.get("method") in MODEL_FREE:
         return None
     values = json.loads(json.dumps(config))
     for path, value in preset_changes(config["method"], old, new).items():
         put(values, path, value)
-    return key(values)
+    return setting_key(values)
 
 
-def _curve(evals: Iterable[list[tuple[int, float]]]) -> dict[str, list]:
-    by_step: dict[int, list[float]] = {}
-    for runs in evals:
-        for step, ret in runs:
-            by_step.setdefault(int(step), []).append(float(ret))
-    steps = sorted(by_step)
-    return {"env_steps": steps, "mean": [round(float(np.mean(by_step[s])), 2) for s in steps],
-            "std": [round(float(np.std(by_step[s])), 2) for s in steps], "seeds": [len(by_step[s]) for s in steps]}
+def _curve(evals: list[list[tuple[int, float]]]) -> dict[str, list]:
+    steps, mean, std, seeds = seed_curve(evals)
+    return {"env_steps": [int(s) for s in steps], "mean": [round(float(m), 2) for m in mean],
+            "std": [round(float(d), 2) for d in std], "seeds": [int(n) for n in seeds]}
 
 
 def collect(folder: Path, preset: str = OLD) -> list[dict[str, Any]]:
@@ -75,8 +64,9 @@ def collect(folder: Path, preset: str = OLD) -> list[dict[str, Any]]:
             continue
         if card.preset != preset or card.world_model_only or not card.eval:
             continue
-        group = groups.setdefault(key(card.config), {
-            "setting": setting(card.config, NOT_SETTING), "method": card.method, "task": card.task,
+        values = setting(card.config, NOT_SETTING)
+        group = groups.setdefault(json.dumps(values, sort_keys=True), {  # setting_key's form, computed once
+            "setting": values, "method": card.method, "task": card.task,
             "background": card.background,
             "reward_scale": card.config.get("objective", {}).get("scales", {}).get("reward", 1.0),
             "checkpoints": [], "evals": []})

@@ -421,8 +421,8 @@ def test_the_confirmation_runs_are_the_retraining_sweeps_own():
 
 
 def test_the_second_screen_stage_shares_its_baseline_with_the_first():
-    """sweeps/competent_screen_v2.toml screens on the new cpu preset against the first stage's twohot_* runs: the
-    same folders and, value for value, the same settings (cpu_v1 with two-hot heads is the cpu preset), so those
+    """sweeps/competent_screen_v2.toml screens on the preset of the first kept change (cpu_v1 with two-hot heads)
+    against the first stage's twohot_* runs: the same folders and, value for value, the same settings, so those
     runs resume or count in either file; its candidates differ from that baseline in their own changes only."""
     from tpc_core.cli_config import flatten
     from tpc_core.config import setting, to_dict
@@ -435,7 +435,8 @@ def test_the_second_screen_stage_shares_its_baseline_with_the_first():
     base = {r.name: r for r in second.runs if r.name.startswith("twohot_")}
     assert sorted(base) == sorted(f"twohot_{m}_s{s}" for m in ("tpc", "dreamer") for s in (0, 1))
     for name, run in base.items():
-        assert theirs[name].config.preset == "cpu_v1" and run.config.preset == "cpu"
+        assert theirs[name].config.preset == run.config.preset == "cpu_v1"
+        assert run.config.model.reward_head == run.config.model.value_head == "twohot"
         assert setting(to_dict(run.config)) == setting(to_dict(theirs[name].config)) and run.out == theirs[name].out
     assert not set(theirs) & (set(r.name for r in second.runs) - set(base))  # no candidate run in both files
     for run in second.runs:

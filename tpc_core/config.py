@@ -309,11 +309,14 @@ def _cpu() -> Config:
     - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
       seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1), and both
       Dreamer seeds (225.9, 165.1 against 123.1, 74.2).
+    - a slow EMA critic with its regulariser (DreamerV3; ``behavior.critic_ema`` 0.02, ``behavior.critic_reg`` 1):
+      both TPC seeds above the old preset's better seed (265.2, 177.8 against 170.2), Dreamer's seed 0 within
+      the old preset's spread (87.7 against 123.1, 74.2).
     - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
       up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
     """
     return replace(_cpu_v1(), preset="cpu", model={"reward_head": "twohot", "value_head": "twohot"},
-                   train={"eval_episodes": 5})
+                   behavior={"critic_ema": 0.02, "critic_reg": 1.0}, train={"eval_episodes": 5})
 
 
 def _debug() -> Config:

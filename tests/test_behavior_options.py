@@ -51,8 +51,10 @@ def test_the_cpu_preset_is_cpu_v1_with_the_screens_changes_and_the_old_checkpoin
     for method in set(METHODS) - set(MODEL_FREE):
         new, old = flatten(to_dict(make_config("cpu", method))), flatten(to_dict(make_config("cpu_v1", method)))
         assert {k for k in new if new[k] != old[k]} == {"preset", "model.reward_head", "model.value_head",
+                                                         "model.norm_act", "model.gru",
                                                          "behavior.critic_ema", "behavior.critic_reg",
                                                          "train.eval_episodes"}, method
+        assert new["model.norm_act"] == "ln_silu" and new["model.gru"] == "ln_gru"
         assert new["model.reward_head"] == new["model.value_head"] == "twohot" and new["train.eval_episodes"] == 5
         assert new["behavior.critic_ema"] == 0.02 and new["behavior.critic_reg"] == 1.0
     root = Path(__file__).resolve().parent.parent

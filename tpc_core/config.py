@@ -312,11 +312,15 @@ def _cpu() -> Config:
     - a slow EMA critic with its regulariser (DreamerV3; ``behavior.critic_ema`` 0.02, ``behavior.critic_reg`` 1):
       both TPC seeds above the old preset's better seed (265.2, 177.8 against 170.2), Dreamer's seed 0 within
       the old preset's spread (87.7 against 123.1, 74.2).
+    - LayerNorm + SiLU in every MLP and a LayerNorm GRU (DreamerV3, DreamerV2; ``model.norm_act`` ln_silu,
+      ``model.gru`` ln_gru): both Dreamer seeds above the old preset's better seed (138.6, 192.2 against 123.1),
+      TPC's seed 0 within the old preset's spread (166.1 against 170.2, 81.1).
     - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
       up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
     """
-    return replace(_cpu_v1(), preset="cpu", model={"reward_head": "twohot", "value_head": "twohot"},
-                   behavior={"critic_ema": 0.02, "critic_reg": 1.0}, train={"eval_episodes": 5})
+    model = {"reward_head": "twohot", "value_head": "twohot", "norm_act": "ln_silu", "gru": "ln_gru"}
+    return replace(_cpu_v1(), preset="cpu", model=model, behavior={"critic_ema": 0.02, "critic_reg": 1.0},
+                   train={"eval_episodes": 5})
 
 
 def _debug() -> Config:

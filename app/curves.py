@@ -101,6 +101,12 @@ def _band(fig: go.Figure, x: np.ndarray, mean: np.ndarray, std: np.ndarray, colo
                              text=text, hovertemplate="%{x:.0f}k steps: %{y:.1f} %{text}<extra></extra>"))
 
 
+def _row(label: str, last_step: float, mean: float, std: float, seeds: int, episodes: str, sources: str) -> str:
+    """One row of the status table: a curve's last point (mean, ± std over 2 seeds or more) and where it is from."""
+    spread = f" ± {std:.1f}" if seeds > 1 else ""
+    return f"| {label} | {last_step / 1000:g}k | {mean:.1f}{spread} | {episodes} | {sources} |"
+
+
 def learning_curves(catalog: Catalog, paths: Sequence[str],
                     stored: dict[str, dict] | None = None) -> tuple[go.Figure, str]:
     """Evaluation return against env steps for the checkpoints ``paths`` (1 to :data:`MAX_CURVES`, one task),
@@ -124,8 +130,8 @@ def learning_curves(catalog: Catalog, paths: Sequence[str],
         longest = max(longest, x.max())
         color = METHOD_COLORS.get(g.method) if sum(h.method == g.method for h in found) == 1 else None
         _band(fig, x / 1000, mean, std, color or next(palette), g.label, text=[f"(n={k})" for k in n])
-        rows.append(f"| {g.label} | {x[-1] / 1000:g}k | {mean[-1]:.1f}" + (f" ± {std[-1]:.1f}" if n[-1] > 1 else "")
-                    + f" | {'/'.join(map(str, sorted(g.episodes)))} | {', '.join(i.name for i in g.infos)} |")
+        rows.append(_row(g.label, x[-1], mean[-1], std[-1], n[-1], "/".join(map(str, sorted(g.episodes))),
+                         ", ".join(i.name for i in g.infos)))
         old = preset_curves.reference(g.config or {}, stored)
         if old is not None:
             ox = np.asarray(old["env_steps"], float)
@@ -133,9 +139,8 @@ def learning_curves(catalog: Catalog, paths: Sequence[str],
             label = f"the same on {preset_curves.OLD} (stored curve, n={max(old['seeds'])})"
             _band(fig, ox / 1000, np.asarray(old["mean"]), np.asarray(old["std"]), color or "#7f7f7f",
                   f"{g.method}: {label}", dash="dot", text=[f"(n={k})" for k in old["seeds"]])
-            rows.append(f"| {g.label}: {label} | {ox[-1] / 1000:g}k | {old['mean'][-1]:.1f}"
-                        + (f" ± {old['std'][-1]:.1f}" if old["seeds"][-1] > 1 else "")
-                        + f" | - | {', '.join(old['checkpoints'])} (stored in assets/curves) |")
+            rows.append(_row(f"{g.label}: {label}", ox[-1], old["mean"][-1], old["std"][-1], old["seeds"][-1], "-",
+                             f"{', '.join(old['checkpoints'])} (stored in assets/curves)"))
     published = published_dreamer(task)
     note = "no published Dreamer curve for this task"
     if published is not None:

@@ -43,7 +43,12 @@ def _published(path: Path) -> tuple[dict, ...]:
 def setting_key(config: dict[str, Any]) -> str:
     """A stored config's setting without :data:`NOT_SETTING` (seeds, machine, evaluation protocol) as a canonical
     string: runs with equal keys are seeds of one setting."""
-    return json.dumps(setting(config, NOT_SETTING), sort_keys=True)
+    return values_key(setting(config, NOT_SETTING))
+
+
+def values_key(values: dict[str, Any]) -> str:
+    """The canonical string of a setting already taken from its config (what :func:`setting_key` returns)."""
+    return json.dumps(values, sort_keys=True)
 
 
 def seed_curve(runs: Iterable[Iterable[tuple[int, float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -20,7 +20,7 @@ from typing import Any
 from ..checkpoint import CheckpointError, read_card
 from ..cli_config import flatten, put
 from ..config import MODEL_FREE, make_config, setting, to_dict
-from .curves import NOT_SETTING, seed_curve, setting_key
+from .curves import NOT_SETTING, seed_curve, setting_key, values_key
 
 ROOT = Path(__file__).resolve().parents[2]
 OLD, NEW = "cpu_v1", "cpu"
@@ -65,7 +65,7 @@ def collect(folder: Path, preset: str = OLD) -> list[dict[str, Any]]:
         if card.preset != preset or card.world_model_only or not card.eval:
             continue
         values = setting(card.config, NOT_SETTING)
-        group = groups.setdefault(json.dumps(values, sort_keys=True), {  # setting_key's form, computed once
+        group = groups.setdefault(values_key(values), {
             "setting": values, "method": card.method, "task": card.task,
             "background": card.background,
             "reward_scale": card.config.get("objective", {}).get("scales", {}).get("reward", 1.0),
@@ -91,7 +91,7 @@ def load(path: Path = STORED) -> dict[str, dict[str, Any]]:
         return {}
     try:
         doc = json.loads(path.read_text())
-        return {json.dumps(r["setting"], sort_keys=True): r for r in doc["curves"]}
+        return {values_key(r["setting"]): r for r in doc["curves"]}
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"{path} is not a stored preset-curves file ({e})") from e
 

@@ -20,6 +20,7 @@ import numpy as np
 from ..checkpoint import CheckpointError, read_card
 from ..config import CLIP_BACKGROUNDS, setting
 from ..files import write_text
+from .curves import NOT_SETTING, values_key
 from .evaluation import RESULTS, ROOT, comparable, current, key_of, load_results
 
 #: The latent and reward-head measures of the compared checkpoints (``--measure``), keyed like evaluation.json.
@@ -104,10 +105,10 @@ class WeightGroup:
 
 
 def _key(config: dict) -> str:
-    """The setting of a run without its seed and its reward weight."""
-    s = setting(config, ignore=("steps", "device", "threads", "precision", "seed"))
+    """The setting of a run (:func:`tpc_core.results.curves.setting_key`'s) without its reward weight."""
+    s = setting(config, NOT_SETTING)
     s.get("objective", {}).get("scales", {}).pop("reward", None)
-    return json.dumps(s, sort_keys=True)
+    return values_key(s)
 
 
 def weight_groups(folder: Path, results: dict[str, dict] | None = None,

@@ -10,6 +10,7 @@
     python scripts/bench_agent.py --methods tpc spc --precisions auto --negatives step batch  # InfoNCE sets
     python scripts/bench_agent.py --methods curl dbc --precisions fp32 --shapes 64x4 128x4  # the SAC baselines
     python scripts/bench_agent.py --screen sweeps/competent_screen.toml --repeats 5   # each candidate's update
+    python scripts/bench_agent.py --screen sweeps/competent_screen_v2.toml --base twohot   # the second stage
     python scripts/bench_agent.py --presets cpu_v1 cpu --precisions auto --repeats 5   # the old cpu preset and the new
 
 Prints the CPU (model, SIMD flags, whether bf16 is native), this machine's measured matmul rate per dtype,
@@ -147,15 +148,19 @@ def time_acting(preset: str, method: str, steps: int) -> float:
     return steps / (time.perf_counter() - tick)
 
 
-def screen(path: str, methods: list[str], rounds: int) -> None:
+def screen(path: str, methods: list[str], rounds: int, base_name: str = "base") -> None:
     """Seconds per full update of each candidate of a screen sweep (its seed-0 run of each method, the config
-    it trains with), built once and timed in interleaved rounds (the median), against its ``base`` run: what a
-    candidate costs in wall time."""
+    it trains with), built once and timed in interleaved rounds (the median), against its ``base_name`` run:
+    what a candidate costs in wall time, per update and per run (times its updates per episode)."""
     from tpc_core.sweep_file import load_sweep
 
-    print(f"{'method':10s} {'candidate':12s} {'precision':10s} {'full s':>7s} {'vs base':>7s}")
+    print(f"{'method':10s} {'candidate':12s} {'precision':10s} {'full s':>7s} {'vs base':>7s} {'per run':>7s}")
     for method in methods:
         runs = [r for r in load_sweep(path).runs if r.config.method == method and r.config.train.seed == 0]
+        names = [r.name.rsplit(f"_{method}_", 1)[0] for r in runs]
+        if base_name not in names:
+            raise SystemExit(f"{path}: no seed-0 {method} run named {base_name}_{method}_* (--base); "
+                             f"its candidates: {', '.join(names) or 'none'}")
         built = {}
         for run in runs:
             torch.manual_seed(0)
@@ -163,16 +168,17 @@ def screen(path: str, methods: list[str], rounds: int) -> None:
             batch = fake_batch(run.config, 1)
             for _ in range(2):  # warm-up
                 agent.train_step(batch)
-            built[run.name.rsplit(f"_{method}_", 1)[0]] = (agent, batch)
+            built[run.name.rsplit(f"_{method}_", 1)[0]] = (agent, batch, run.config.train.updates_per_episode)
         times: dict[str, list[float]] = {k: [] for k in built}
         for _ in range(rounds):
-            for name, (agent, batch) in built.items():
+            for name, (agent, batch, _) in built.items():
                 times[name].append(time_update(agent, batch, 1)[1])
         median = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
-        base = median.get("base")
+        base, base_updates = median[base_name], built[base_name][2]
         for name, t in median.items():
-            ratio = f"{t / base:6.2f}x" if base else "      -"
-            print(f"{method:10s} {name:12s} {built[name][0].precision.name:10s} {t:7.3f} {ratio}", flush=True)
+            agent, _, updates = built[name]
+            print(f"{method:10s} {name:12s} {agent.precision.name:10s} {t:7.3f} {t / base:6.2f}x "
+                  f"{t * updates / (base * base_updates):6.2f}x", flush=True)
 
 
 def main() -> None:
@@ -197,11 +203,13 @@ def main() -> None:
                    help="Print the N ops with the most self CPU time (torch.profiler) for each row.")
     p.add_argument("--screen", default=None, metavar="SWEEP",
                    help="Instead: each candidate of a screen sweep (its seed-0 run per method) against its base run.")
+    p.add_argument("--base", default="base", metavar="NAME",
+                   help="With --screen: the baseline's name in the sweep (its runs' names before _<method>_).")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.screen:
         print(f"cpu: {cpu_info().describe()}; threads {torch.get_num_threads()}")
-        return screen(args.screen, args.methods, args.repeats)
+        return screen(args.screen, args.methods, args.repeats, args.base)
     info = cpu_info()
     peaks = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
     print(f"cpu: {info.describe()}; native bf16: {'yes' if info.native_bf16 else 'no'}")

@@ -357,7 +357,8 @@ def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, caps
 
 
 def test_bench_agent_times_each_screen_candidate_against_its_base(scripts, capsys, monkeypatch, tmp_path):
-    """``--screen``: one row per candidate of the sweep's seed-0 runs of each method, the base at 1.00x."""
+    """``--screen``: one row per candidate of the sweep's seed-0 runs of each method, the base at 1.00x, each
+    candidate's cost per update and per run (times its updates per episode); ``--base`` names the baseline."""
     bench = scripts("bench_agent")
     sweep = tmp_path / "screen.toml"
     sweep.write_text('[sweep]\nruns_dir = "runs/x"\n[defaults]\npreset = "debug"\nsteps = 100\n'
@@ -370,9 +371,27 @@ def test_bench_agent_times_each_screen_candidate_against_its_base(scripts, capsy
                                      "--threads", "1"])
     bench.main()
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("tpc ")]
-    assert [r[1] for r in rows] == ["base", "trunc", "state"] and rows[0][-1] == "1.00x"
+    assert [r[1] for r in rows] == ["base", "trunc", "state"] and rows[0][-2:] == ["1.00x", "1.00x"]
     assert rows[2][2] == "fp32"  # a batch of state vectors for the true-state diagnosis, its MLPs in fp32
-    assert float(rows[1][3]) > 0 and rows[1][-1].endswith("x")
+    assert float(rows[1][3]) > 0 and rows[1][-1] == rows[1][-2]  # the same updates per episode as the base
+
+    sweep.write_text('[sweep]\nruns_dir = "runs/x"\n[defaults]\npreset = "debug"\nsteps = 100\n'
+                     '"train.device" = "cpu"\n'
+                     '[[run]]\nname = "twohot_tpc_s0"\nmethod = "tpc"\nseed = 0\n'
+                     '[[run]]\nname = "replay_tpc_s0"\nmethod = "tpc"\nseed = 0\n"train.updates_per_episode" = 6\n')
+    monkeypatch.setattr("sys.argv", ["bench_agent.py", "--screen", str(sweep), "--methods", "tpc", "--repeats", "3",
+                                     "--threads", "1", "--base", "twohot"])
+    bench.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("tpc ")]
+    assert [r[1] for r in rows] == ["twohot", "replay"] and rows[0][-2:] == ["1.00x", "1.00x"]
+    from tpc_core.config import make_config
+
+    per_update, per_run = float(rows[1][-2][:-1]), float(rows[1][-1][:-1])
+    upe = make_config("debug").train.updates_per_episode
+    assert per_run == pytest.approx(per_update * 6 / upe, abs=0.03)  # per run: times its updates per episode
+    monkeypatch.setattr("sys.argv", ["bench_agent.py", "--screen", str(sweep), "--methods", "tpc"])
+    with pytest.raises(SystemExit, match="no seed-0 tpc run named base_tpc_"):
+        bench.main()  # the default base is not in this sweep: a clear error, not a table without ratios
 
 
 @pytest.mark.slow

@@ -317,6 +317,10 @@ def _cpu() -> Config:
       TPC's seed 0 within the old preset's spread (166.1 against 170.2, 81.1).
     - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
       up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
+
+    Measured and not kept: DreamerV2's truncated-Normal actor, a 5-step horizon, DreamerV3's return
+    normalisation, KL balancing with free nats, 100 world-model-only updates after prefill; DreamerV2's replay
+    (16 x 50, 100 updates per episode) and imagination from every posterior state were over the wall-time budget.
     """
     model = {"reward_head": "twohot", "value_head": "twohot", "norm_act": "ln_silu", "gru": "ln_gru"}
     return replace(_cpu_v1(), preset="cpu", model=model, behavior={"critic_ema": 0.02, "critic_reg": 1.0},

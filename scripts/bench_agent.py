@@ -158,9 +158,11 @@ def screen(path: str, methods: list[str], rounds: int, base_name: str = "base") 
     for method in methods:
         runs = [r for r in load_sweep(path).runs if r.config.method == method and r.config.train.seed == 0]
         names = [r.name.rsplit(f"_{method}_", 1)[0] for r in runs]
+        if not runs:  # the sweep screens other methods only
+            continue
         if base_name not in names:
             raise SystemExit(f"{path}: no seed-0 {method} run named {base_name}_{method}_* (--base); "
-                             f"its candidates: {', '.join(names) or 'none'}")
+                             f"its candidates: {', '.join(names)}")
         built = {}
         for run in runs:
             torch.manual_seed(0)

@@ -157,20 +157,20 @@ def screen(path: str, methods: list[str], rounds: int, base_name: str = "base") 
     print(f"{'method':10s} {'candidate':12s} {'precision':10s} {'full s':>7s} {'vs base':>7s} {'per run':>7s}")
     for method in methods:
         runs = [r for r in load_sweep(path).runs if r.config.method == method and r.config.train.seed == 0]
-        names = [r.name.rsplit(f"_{method}_", 1)[0] for r in runs]
         if not runs:  # the sweep screens other methods only
             continue
+        names = [r.name.rsplit(f"_{method}_", 1)[0] for r in runs]
         if base_name not in names:
             raise SystemExit(f"{path}: no seed-0 {method} run named {base_name}_{method}_* (--base); "
                              f"its candidates: {', '.join(names)}")
         built = {}
-        for run in runs:
+        for name, run in zip(names, runs):
             torch.manual_seed(0)
             agent = checkpoint.build(run.config, 1)
             batch = fake_batch(run.config, 1)
             for _ in range(2):  # warm-up
                 agent.train_step(batch)
-            built[run.name.rsplit(f"_{method}_", 1)[0]] = (agent, batch, run.config.train.updates_per_episode)
+            built[name] = (agent, batch, run.config.train.updates_per_episode)
         times: dict[str, list[float]] = {k: [] for k in built}
         for _ in range(rounds):
             for name, (agent, batch, _) in built.items():

@@ -164,7 +164,7 @@ def screen(path: str, methods: list[str], rounds: int, base_name: str = "base") 
             raise SystemExit(f"{path}: no seed-0 {method} run named {base_name}_{method}_* (--base); "
                              f"its candidates: {', '.join(names)}")
         built = {}
-        for name, run in zip(names, runs):
+        for name, run in zip(names, runs, strict=True):
             torch.manual_seed(0)
             agent = checkpoint.build(run.config, 1)
             batch = fake_batch(run.config, 1)

@@ -37,7 +37,8 @@ PROBES = ROOT / "assets" / "probes"
 SHIFTS = ROOT / "assets" / "dial_shift.json"
 FOLDER = ROOT / "checkpoints" / "dial"
 KEEPS, DROPS = 0.5, 0.8  # claim (g): bg_ratio <= KEEPS at p = 0 (kept), >= DROPS at p = 1 (dropped)
-POLICY = ROOT / "checkpoints" / "tpc_cartpole_none_s0.safetensors"  # the shared episodes' policy (sweeps/dial.toml)
+#: The shared episodes' policy (sweeps/dial.toml): the competent preset's first TPC run.
+POLICY = ROOT / "checkpoints" / "study" / "tpc_cartpole_none_s0.safetensors"
 
 
 def label(p: float) -> str:

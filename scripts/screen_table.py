@@ -2,6 +2,8 @@
 
     python scripts/screen_table.py sweeps/competent_screen.toml
     python scripts/screen_table.py sweeps/competent_screen.toml --out assets/screens/competent.json
+    python scripts/screen_table.py sweeps/competent_screen_v3.toml \
+        --add final_tpc_s0=checkpoints/study/tpc_cartpole_none_s0.safetensors
 
 Runs are named ``<candidate>_<method>_s<seed>``; the candidate called ``base`` (``--base``) is the baseline. A
 run's screen score is the mean of its evaluations from ``--from-steps`` env steps on (default 40k: at 5 episodes
@@ -13,7 +15,9 @@ the baseline's lowest; else it is within the seed spread (which one seed between
 run whose folder is not on this machine (runs/ stays with the machine it trained on) keeps its record from the
 JSON named by ``--stored`` (default: the ``--out`` file, when it exists), so a sweep carried on elsewhere adds to
 the table instead of dropping what it had. Each record names the precision the run trained in and its machines,
-since runs of one screen may come from different CPUs.
+since runs of one screen may come from different CPUs. ``--add NAME=CHECKPOINT`` adds a run trained outside the
+sweep (a longer run of the same settings, say) under a screen name: its curve is cut at ``--until-steps``
+(default: the sweep's longest run), since nothing in a run depends on its total steps.
 """
 
 from __future__ import annotations
@@ -57,20 +61,51 @@ def run_records(sweep_path: str | Path, from_steps: int, stored: dict[str, dict]
                 out.append({**rec, "state": "stopped elsewhere" if rec.get("state") == "running" else rec["state"],
                             "elsewhere": True})
             continue
-        curve = [(e.env_steps, e.return_mean, len(e.returns) or 1) for e in card.eval]
-        late = [(r, n) for s, r, n in curve if s >= from_steps]
-        score = sum(r * n for r, n in late) / sum(n for _, n in late) if late else None
-        out.append({"run": run.name, "candidate": m["candidate"], "method": m["method"], "seed": int(m["seed"]),
-                    "state": state, "env_steps": card.env_steps, "wall_time_s": round(card.wall_time_s, 1),
-                    "precision": card.precision, "machines": machine_summary(card, flags=True),
-                    "curve": [{"env_steps": s, "return": round(r, 1), "episodes": n} for s, r, n in curve],
-                    "score": None if score is None else round(score, 1)})
+        out.append(card_record(run.name, card, state, from_steps))
+    return out
+
+
+def card_record(name: str, card, state: str, from_steps: int, until_steps: int | None = None) -> dict:
+    """The record of one run from its card; evaluations after ``until_steps`` (when given) are left out."""
+    m = NAME.match(name)
+    if not m:
+        raise ValueError(f"{name!r} is not a screen run's name (<candidate>_<method>_s<seed>)")
+    curve = [(e.env_steps, e.return_mean, len(e.returns) or 1) for e in card.eval
+             if until_steps is None or e.env_steps <= until_steps]
+    late = [(r, n) for s, r, n in curve if s >= from_steps]
+    score = sum(r * n for r, n in late) / sum(n for _, n in late) if late else None
+    return {"run": name, "candidate": m["candidate"], "method": m["method"], "seed": int(m["seed"]),
+            "state": state, "env_steps": card.env_steps if until_steps is None else min(card.env_steps, until_steps),
+            "wall_time_s": round(card.wall_time_s, 1), "precision": card.precision,
+            "machines": machine_summary(card, flags=True),
+            "curve": [{"env_steps": s, "return": round(r, 1), "episodes": n} for s, r, n in curve],
+            "score": None if score is None else round(score, 1)}
+
+
+def added_records(specs: list[str], from_steps: int, until_steps: int) -> list[dict]:
+    """Records of runs trained outside the sweep, from ``NAME=CHECKPOINT`` specs, cut at ``until_steps``. The
+    checkpoint's card must name the method and seed that NAME does (a clear error otherwise)."""
+    out = []
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        m = NAME.match(name)
+        if not sep or not path or not m:
+            raise ValueError(f"--add {spec!r}: expected <candidate>_<method>_s<seed>=CHECKPOINT")
+        card = read_card(ROOT / path)
+        if card.method != m["method"] or card.seed != int(m["seed"]):
+            raise ValueError(f"--add {spec!r}: the checkpoint is {card.method} seed {card.seed}, not "
+                             f"{m['method']} seed {m['seed']}")
+        if card.env_steps < until_steps:
+            raise ValueError(f"--add {spec!r}: the checkpoint has {card.env_steps} env steps, fewer than the "
+                             f"screen's {until_steps}")
+        rec = card_record(name, card, f"added from {path}, cut at {until_steps} env steps", from_steps, until_steps)
+        out.append({**rec, "added": path})
     return out
 
 
 def _state_note(record: dict) -> str:
     """`` (running)`` or `` (stopped elsewhere)`` after a score whose run has not finished; nothing once exported."""
-    return "" if record["state"] == "exported" else f" ({record['state']})"
+    return "" if record["state"] == "exported" or record.get("added") else f" ({record['state']})"
 
 
 def verdict(cand: list[float], base: list[float]) -> str:
@@ -113,6 +148,10 @@ def main() -> None:
     p.add_argument("sweep", help="A screening sweep file (runs named <candidate>_<method>_s<seed>).")
     p.add_argument("--from-steps", type=int, default=40_000, help="Evaluations from this many env steps count.")
     p.add_argument("--base", default="base", help="The baseline's candidate name.")
+    p.add_argument("--add", action="append", default=[], metavar="NAME=CHECKPOINT",
+                   help="A run trained outside the sweep, under a screen name (repeatable).")
+    p.add_argument("--until-steps", type=int, help="Evaluations after this many env steps of an --add run are left "
+                                                   "out (default: the sweep's longest run).")
     p.add_argument("--out", help="Write every run's curve and score to this JSON file.")
     p.add_argument("--stored", help="A JSON written by --out whose records stand for runs not on this machine "
                                     "(default: the --out file, when it exists).")
@@ -125,6 +164,14 @@ def main() -> None:
         except (OSError, ValueError, KeyError, TypeError) as e:
             sys.exit(f"{stored_path}: not a screen table's JSON ({e})")
     records = run_records(args.sweep, args.from_steps, stored)
+    if args.add:
+        until = args.until_steps or max(r.config.train.steps for r in load_sweep(args.sweep).runs)
+        try:
+            added = added_records(args.add, args.from_steps, until)
+        except (ValueError, CheckpointError) as e:
+            sys.exit(str(e))
+        names = {r["run"] for r in added}
+        records = [r for r in records if r["run"] not in names] + added
     kept = [r["run"] for r in records if r.get("elsewhere")]
     if kept:
         print(f"kept from {stored_path} ({len(kept)} runs not on this machine): {', '.join(kept)}")

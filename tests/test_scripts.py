@@ -498,6 +498,22 @@ def test_screen_table_scores_the_late_evaluations_and_compares_seeds_with_the_ba
         screen.table(list(again.values()))
     assert "| tpc | trunc | s0: 350.0, s1: 225.0 (running) | 287.5 | 2.54x | helps (beyond the spread) |" in \
         screen.table(list(again.values()))  # the baseline's mean now (110 + 140 + 90) / 3
+    # a run trained outside the sweep (a longer one) joins under a screen name, cut at the screen's steps
+    longer = [Evaluation(40_000, 200.0, 0.0, [200.0] * 5), Evaluation(50_000, 100.0, 0.0, [100.0] * 5),
+              Evaluation(60_000, 999.0, 0.0, [999.0] * 5)]
+    checkpoint.save(tmp_path / "long.safetensors", agent, {"method": "tpc", "seed": 3, "eval": longer,
+                                                           "env_steps": 60_000}, optimizer=False)
+    (added,) = screen.added_records(["base_tpc_s3=long.safetensors"], 40_000, 50_000)
+    assert added["score"] == 150.0 and added["env_steps"] == 50_000 and [e["env_steps"] for e in added["curve"]] \
+        == [40_000, 50_000] and added["candidate"] == "base" and added["seed"] == 3
+    assert "| tpc | base | s0: 110.0, s1: 140.0, s3: 150.0 | 133.3 | - | baseline |" in screen.table([*records, added])
+    for spec, error in (("base_tpc_s1=long.safetensors", "tpc seed 3, not tpc seed 1"),
+                        ("base_dreamer_s3=long.safetensors", "tpc seed 3, not dreamer seed 3"),
+                        ("base_tpc=long.safetensors", "expected <candidate>_<method>_s<seed>=CHECKPOINT")):
+        with pytest.raises(ValueError, match=error):
+            screen.added_records([spec], 40_000, 50_000)
+    with pytest.raises(ValueError, match="fewer than the screen's 70000"):
+        screen.added_records(["base_tpc_s3=long.safetensors"], 40_000, 70_000)
 
 
 def test_reward_weight_pairs_come_from_the_evaluation_records(tmp_path):

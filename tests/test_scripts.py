@@ -341,6 +341,34 @@ def test_diagnose_state_counts_live_code_directions(scripts):
     assert ds.live_directions(rng.normal(size=(4, 50, 10))) >= 9
 
 
+def test_diagnose_reward_splits_the_head_errors_by_whether_the_agent_is_in_frame(scripts):
+    """A step is out of frame when its foreground holds under the share of the first frame's; errors per group
+    against a direct computation."""
+    import numpy as np
+
+    dr = scripts("diagnose_reward")
+    masks = np.zeros((1, 4, 8, 8), bool)
+    masks[0, 0, :4] = True  # 32 foreground pixels at the first frame
+    masks[0, 1, :2] = True  # 16: half of it
+    masks[0, 2, 0, :4] = True  # 4: an eighth (the cart gone, the rails left)
+    masks[0, 3] = True  # 64
+    assert dr.in_frame(masks, 0.25).tolist() == [[True, True, False, True]]
+    assert dr.in_frame(masks, 0.6).tolist() == [[True, False, False, True]]
+    for bad in (0.0, 1.0):
+        with pytest.raises(ValueError, match="share"):
+            dr.in_frame(masks, bad)
+    with pytest.raises(ValueError, match="episodes, steps"):
+        dr.in_frame(masks[0], 0.25)
+    reward = np.array([[1.0, 2.0, 3.0, 5.0]])
+    pred = np.array([[1.0, 2.5, 4.0, 4.0]])
+    seen = np.array([[True, True, False, True]])
+    out = dr.split_errors(pred, reward, {"in": seen, "out": ~seen})
+    y, p = np.array([1.0, 2.0, 5.0]), np.array([1.0, 2.5, 4.0])
+    assert out["in"]["r2"] == pytest.approx(1 - ((p - y) ** 2).mean() / y.var())
+    assert out["in"]["bias"] == pytest.approx((p - y).mean()) and out["in"]["share"] == 0.75
+    assert out["out"]["r2"] is None and out["out"]["bias"] == 1.0 and out["out"]["steps"] == 1  # one step: no R^2
+
+
 def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, capsys, monkeypatch):
     """One row per (method, negatives) for methods with InfoNCE terms, one for Dreamer; ratios to the first."""
     bench = scripts("bench_agent")

@@ -159,6 +159,20 @@ def test_shadows_option_is_bit_identical_to_dm_control() -> None:
         assert np.array_equal(step.obs, reference)
 
 
+def test_the_cart_at_its_rails_stop_is_out_of_dm_controls_frame() -> None:
+    """cartpole's slider stops at +-1.8 and camera 0 (the benchmark's, rendered bit-identically above) sees about
+    +-1.66: at the stop only the rails are foreground, under the quarter of the centred frame's foreground that
+    scripts/diagnose_reward.py counts as out of frame."""
+    with make_env("cartpole_swingup", **FAST) as env:
+        env.reset()
+        counts = {}
+        for x in (0.0, 1.8, -1.8):
+            with env.physics.reset_context():
+                env.physics.named.data.qpos["slider"] = x
+            counts[x] = int(env.render_state(env.physics_state(), "none").mask.sum())
+    assert counts[1.8] < 0.25 * counts[0.0] and counts[-1.8] < 0.25 * counts[0.0] and counts[0.0] > 40
+
+
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"task": "cartpole_swing"}, "cartpole_swingup, cheetah_run"),
     ({"background": "noise"}, "none, video, random, motion"),

@@ -20,7 +20,7 @@ from tpc_core.nets import Actor, TruncatedNormal
 PAPER_SNAPSHOT = Path(__file__).parent / "data" / "paper_preset.json"
 NEW_FIELDS = {"env": {"jump_p", "obs"}, "model": {"actor_dist", "norm_act", "gru", "reward_head", "value_head"},
               "objective": {"kl_balance"},
-              "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg"},
+              "behavior": {"return_norm", "return_norm_decay", "critic_ema", "critic_reg", "reset_every"},
               "train": {"frozen_model"}}
 
 
@@ -169,6 +169,35 @@ def test_the_slow_critic_agent_updates_its_target_every_update_and_bootstraps_fr
         torch.testing.assert_close(a, 0.5 * b + 0.5 * v)
     with pytest.raises(ValueError, match="critic_reg .* needs behavior.critic_ema > 0"):
         make_config("debug", "tpc", behavior={"critic_reg": 1.0})
+
+
+def test_resetting_the_behaviour_learner_keeps_the_world_model_and_starts_the_rest_afresh(fake_batch):
+    """``behavior.reset_every``'s reset: new actor, critic (a two-hot critic at zero logits again), target critic,
+    return scale and optimisers; the world model, its optimiser's state and the update count are kept."""
+    cfg = make_config("debug", "dreamer", model={"value_head": "twohot"}, behavior={"return_norm": "percentile"})
+    torch.manual_seed(0)
+    agent = Agent(cfg, 1, device="cpu")
+    batch = fake_batch(cfg)
+    for _ in range(2):
+        agent.train_step(batch)
+    wm = {k: v.clone() for k, v in agent.wm.state_dict().items()}
+    actor = [q.clone() for q in agent.actor.parameters()]
+    model_optim, updates = agent.optims["model"], agent.updates
+    assert agent.optims["actor"].state and float(agent.return_scale.high - agent.return_scale.low) != 0
+    agent.reset_behavior()
+    assert all(torch.equal(v, agent.wm.state_dict()[k]) for k, v in wm.items())
+    assert agent.optims["model"] is model_optim and model_optim.state and agent.updates == updates
+    assert not agent.optims["actor"].state and not agent.optims["value"].state
+    assert all(not torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters(), strict=True))
+    assert not agent.value[-1].weight.any() and not agent.value[-1].bias.any()  # a flat prediction of 0 again
+    assert all(torch.equal(a, b) for a, b in zip(agent.value.parameters(), agent.target_value.parameters(),
+                                                  strict=True))
+    assert float(agent.return_scale.high - agent.return_scale.low) == 0  # a new, unfilled EMA
+    assert {id(q) for q in agent.optims["actor"].param_groups[0]["params"]} == {id(q) for q in agent.actor.parameters()}
+    metrics = agent.train_step(batch)
+    assert all(math.isfinite(v) for v in metrics.values()) and agent.optims["actor"].state
+    with pytest.raises(ValueError, match="reset_every re-initialises the behaviour learner of a world model"):
+        make_config("debug", "curl", behavior={"reset_every": 80})
 
 
 @pytest.mark.parametrize("change", [{"model": {"actor_dist": "trunc_normal"}},

@@ -119,6 +119,23 @@ def test_training_does_not_import_the_analysis_package():
     assert res.returncode == 0, res.stderr
 
 
+def test_the_behaviour_learner_resets_every_n_env_steps_once_even_across_a_resume(tmp_path):
+    """``behavior.reset_every = 80`` (40-step episodes): a reset at 80 env steps, after that step's evaluation;
+    a resumed run does not reset again for the same multiple, resets at the next (160), and never at its last
+    step (200: the final checkpoint keeps the trained learner)."""
+    for steps in (120, 200):
+        cfg = make_config("debug", "tpc", behavior={"reset_every": 80}, train={"steps": steps, "device": "cpu"})
+        train(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    resets = [(x["env_steps"], x["resets"]) for x in lines if x.get("event") == "reset_behavior"]
+    assert resets == [(80, 1), (160, 2)]
+    cfg = make_config("debug", "tpc", behavior={"reset_every": 80}, train={"steps": 80, "device": "cpu"})
+    train(cfg, tmp_path / "end", progress=False, tensorboard=False)
+    assert not any('"reset_behavior"' in x for x in (tmp_path / "end" / "metrics.jsonl").read_text().splitlines())
+    evals = [x["env_steps"] for x in lines if "eval/return" in x]
+    assert 80 in evals  # the policy evaluated at 80 env steps is the one trained up to the reset
+
+
 def test_a_frozen_world_model_stays_fixed_while_the_behaviour_learns(tmp_path):
     """``train.frozen_model``: the run loads another checkpoint's world model and only its actor and value
     change; a checkpoint of another method, another task or another world-model shape is a clear error."""

@@ -77,6 +77,12 @@ def head_mean(out: torch.Tensor, kind: str) -> torch.Tensor:
     return twohot.decode(out) if kind == "twohot" else out.squeeze(-1)
 
 
+def _zero_last(head: nn.Sequential) -> None:
+    """Zero the last layer of a head (DreamerV3's two-hot heads start at a flat prediction of 0)."""
+    nn.init.zeros_(head[-1].weight)
+    nn.init.zeros_(head[-1].bias)
+
+
 class WorldModel(nn.Module):
     """Encoder, RSSM, reward head, and the objective's extra parts (Dreamer's decoder, CVRL's critic W)."""
 
@@ -167,31 +173,52 @@ class Agent(nn.Module):
             asked = "fp32"
         self.precision = Precision(resolve(asked, device, workload(cfg)))
         self.wm = WorldModel(cfg, action_dim, self.precision)
-        feat = self.wm.rssm.feat_dim
-        self.actor = Actor(feat, action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
-                           m.actor_dist, m.norm_act)
-        self.value = mlp(feat, m.units, m.value_layers, head_size(m.value_head), m.norm_act)
-        # only where asked: its buffers would be tensors that files written without the option do not have
-        self.return_scale = (behavior.PercentileScale(cfg.behavior.return_norm_decay)
-                             if cfg.behavior.return_norm == "percentile" else None)
-        if m.init == "glorot":
+        self._build_behavior()
+        if m.init == "glorot":  # the whole agent at once, in the order its parts were made (as every run so far)
             glorot_init(self)
         for kind, head in ((m.reward_head, self.wm.reward), (m.value_head, self.value)):
             if kind == "twohot":  # DreamerV3: a two-hot head starts at zero logits (a flat prediction of 0)
-                nn.init.zeros_(head[-1].weight)
-                nn.init.zeros_(head[-1].bias)
+                _zero_last(head)
         if self.precision.channels_last:
             self.wm.to(memory_format=torch.channels_last)
         self.target_value = copy.deepcopy(self.value).requires_grad_(False)
         self.to(device)
-        adam = dict(eps=t.adam_eps)
-        self.optims = {
-            "model": torch.optim.Adam(self.wm.parameters(), lr=t.model_lr, **adam),
-            "actor": torch.optim.Adam(self.actor.parameters(), lr=t.actor_lr, **adam),
-            "value": torch.optim.Adam(self.value.parameters(), lr=t.value_lr, **adam),
-        }
+        self.optims = {"model": torch.optim.Adam(self.wm.parameters(), lr=t.model_lr, eps=t.adam_eps)}
+        self._behavior_optims()
         self.updates = 0
         self.skipped_updates = 0
+
+    def _build_behavior(self) -> None:
+        """A new actor and critic in PyTorch's default init (and the return scale, where asked)."""
+        m = self.cfg.model
+        feat = self.wm.rssm.feat_dim
+        self.actor = Actor(feat, self.action_dim, m.units, m.actor_layers, m.actor_init_std, m.actor_mean_scale,
+                           m.actor_dist, m.norm_act)
+        self.value = mlp(feat, m.units, m.value_layers, head_size(m.value_head), m.norm_act)
+        # only where asked: its buffers would be tensors that files written without the option do not have
+        self.return_scale = (behavior.PercentileScale(self.cfg.behavior.return_norm_decay)
+                             if self.cfg.behavior.return_norm == "percentile" else None)
+
+    def _behavior_optims(self) -> None:
+        t = self.cfg.train
+        self.optims["actor"] = torch.optim.Adam(self.actor.parameters(), lr=t.actor_lr, eps=t.adam_eps)
+        self.optims["value"] = torch.optim.Adam(self.value.parameters(), lr=t.value_lr, eps=t.adam_eps)
+
+    def reset_behavior(self) -> None:
+        """``behavior.reset_every`` (Nikishin et al. 2022, against the primacy bias): a fresh actor, critic, target
+        critic, return scale and their optimisers, initialised as at the start; the world model is kept."""
+        m, device = self.cfg.model, self.device
+        self._build_behavior()
+        if m.init == "glorot":
+            glorot_init(self.actor)
+            glorot_init(self.value)
+        if m.value_head == "twohot":
+            _zero_last(self.value)
+        self.target_value = copy.deepcopy(self.value).requires_grad_(False)
+        for net in (self.actor, self.value, self.target_value, self.return_scale):
+            if net is not None:
+                net.to(device)
+        self._behavior_optims()
 
     @property
     def device(self) -> torch.device:

@@ -135,6 +135,9 @@ class BehaviorConfig:
                                 "target_every updates; the lambda-returns bootstrap from it.")
     critic_reg: float = _f(0.0, "Weight of DreamerV3's regulariser that pulls the critic toward the slow EMA "
                                 "critic's values (its weight 1; needs critic_ema > 0).")
+    reset_every: int = _f(0, "Not in the paper (Nikishin et al. 2022, the primacy bias): re-initialise the "
+                              "actor and the critic, with the target critic, their optimisers and the return "
+                              "scale, every N env steps, keeping the world model and the replay (0: never).")
 
 
 @dataclass(frozen=True)
@@ -434,7 +437,7 @@ FLOAT_BOUNDS: dict[str, tuple[float, float]] = {
     "objective.center_norm": (0.0, 1e6), "behavior.gamma": (0.0, 1.0), "behavior.lam": (0.0, 1.0),
     "behavior.expl_noise": (0.0, 10.0), "behavior.actor_entropy": (0.0, 100.0),
     "behavior.return_norm_decay": (0.0, 1.0), "objective.kl_balance": (0.0, 1.0), "behavior.critic_ema": (0.0, 1.0),
-    "behavior.critic_reg": (0.0, 1e6),
+    "behavior.critic_reg": (0.0, 1e6), "behavior.reset_every": (0, 10**9),
     "train.model_lr": (0.0, 1.0), "train.actor_lr": (0.0, 1.0), "train.value_lr": (0.0, 1.0),
     "train.adam_eps": (0.0, 1.0), "train.grad_clip": (0.0, 1e12),
     "sac.actor_lr": (0.0, 1.0), "sac.critic_lr": (0.0, 1.0), "sac.encoder_lr": (0.0, 1.0), "sac.alpha_lr": (0.0, 1.0),
@@ -496,6 +499,9 @@ def validate(cfg: Config) -> Config:
     if cfg.sac.log_std_min >= cfg.sac.log_std_max:
         raise ValueError(f"sac.log_std_min ({cfg.sac.log_std_min:g}) must be below sac.log_std_max "
                          f"({cfg.sac.log_std_max:g})")
+    if cfg.behavior.reset_every and o.name in MODEL_FREE:
+        raise ValueError(f"behavior.reset_every re-initialises the behaviour learner of a world model; method "
+                         f"{cfg.method!r} has none (its SAC learner is configured under sac.*)")
     if t.frozen_model and o.name in MODEL_FREE:
         raise ValueError(f"train.frozen_model needs a world model; method {cfg.method!r} has none")
     if o.name in MODEL_FREE and t.seq_len != cfg.sac.frame_stack + 1:

@@ -188,6 +188,13 @@ def train(cfg: Config, out: str | Path, progress: bool = True, tensorboard: bool
                 metrics["eval/return"] = float(np.mean(returns))
                 while counters["next_eval"] <= counters["env_steps"]:
                     counters["next_eval"] += t.eval_every
+            every = cfg.behavior.reset_every
+            # after the evaluation, and never at the run's end (its checkpoint keeps the trained learner)
+            if every and counters["env_steps"] < t.steps and counters["env_steps"] // every > counters.get("resets", 0):
+                agent.reset_behavior()
+                counters["resets"] = counters["env_steps"] // every
+                metrics["behavior/resets"] = float(counters["resets"])
+                logger.event(counters["env_steps"], "reset_behavior", resets=counters["resets"])
             counters["wall_time"] = time.time() - started
             counters["skipped_updates"] = agent.skipped_updates
             # the peak over every (re)start of the run: each process starts its own count

@@ -436,3 +436,21 @@ def test_the_stored_old_preset_curves_are_the_shipped_checkpoints():
     assert stored and set(stored) == set(fresh)
     for k, record in stored.items():
         assert record == json.loads(json.dumps(fresh[k])), record["checkpoints"]
+
+
+
+def test_stored_old_preset_curves_still_match_after_a_config_field_is_added(tmp_path):
+    """A file written before a field existed (here: without behavior.reset_every, as assets/curves/cpu_v1.json
+    was) keys its settings as the cards of today read: the field at its default."""
+    from tpc_core.results import preset_curves as pc
+
+    doc = json.loads(pc.STORED.read_text())
+    for record in doc["curves"]:
+        record["setting"]["behavior"].pop("reset_every", None)
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(doc))
+    assert set(pc.load(old)) == set(pc.load())
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"curves": [{"method": "tpc"}]}))  # no setting
+    with pytest.raises(ValueError, match="bad.json is not a stored preset-curves file"):
+        pc.load(bad)

@@ -85,14 +85,17 @@ def store(folder: Path, out: Path = STORED, preset: str = OLD) -> dict[str, Any]
 
 
 def load(path: Path = STORED) -> dict[str, dict[str, Any]]:
-    """``{key: record}`` of a stored file; empty where there is none. A file that is not such a document is a
-    ``ValueError`` naming it."""
+    """``{key: record}`` of a stored file; empty where there is none. Each stored setting is rebuilt as a card's
+    config is (a config field added since the file was written counts as its default), so the stored curves
+    keep matching new runs after the checkpoints they came from have left. A file that is not such a document
+    is a ``ValueError`` naming it."""
     if not path.exists():
         return {}
     try:
         doc = json.loads(path.read_text())
-        return {values_key(r["setting"]): r for r in doc["curves"]}
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        records = [{**r, "setting": setting(r["setting"], NOT_SETTING)} for r in doc["curves"]]
+        return {values_key(r["setting"]): r for r in records}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path} is not a stored preset-curves file ({e})") from e
 
 

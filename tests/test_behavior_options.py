@@ -198,6 +198,9 @@ def test_resetting_the_behaviour_learner_keeps_the_world_model_and_starts_the_re
     assert all(math.isfinite(v) for v in metrics.values()) and agent.optims["actor"].state
     with pytest.raises(ValueError, match="reset_every re-initialises the behaviour learner of a world model"):
         make_config("debug", "curl", behavior={"reset_every": 80})
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="behavior.reset_every must be an integer from 0"):
+            make_config("debug", "tpc", behavior={"reset_every": bad})
 
 
 @pytest.mark.parametrize("change", [{"model": {"actor_dist": "trunc_normal"}},

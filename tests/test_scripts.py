@@ -369,6 +369,25 @@ def test_diagnose_reward_splits_the_head_errors_by_whether_the_agent_is_in_frame
     assert out["out"]["r2"] is None and out["out"]["bias"] == 1.0 and out["out"]["steps"] == 1  # one step: no R^2
 
 
+def test_diagnose_reward_runs_end_to_end_on_debug_checkpoints(scripts, tmp_path, monkeypatch, capsys,
+                                                              debug_checkpoints):
+    """Real rollouts of a debug checkpoint's own policy (cartpole_balance): a row per group, the shares in and out
+    of frame adding up, the cart's share at the edge, and the JSON written."""
+    dr = scripts("diagnose_reward")
+    ck = debug_checkpoints(tmp_path / "ck", ("tpc",))["tpc"]
+    out = tmp_path / "reward.json"
+    monkeypatch.setattr("sys.argv", ["diagnose_reward.py", str(ck), "--episodes", "1", "--burn-in", "2",
+                                     "--out", str(out)])
+    dr.main()
+    printed = capsys.readouterr().out
+    assert "in frame" in printed and "cart beyond 90% of the rail" in printed
+    (row,) = json.loads(out.read_text())["results"]
+    groups = row["groups"]
+    assert groups["all"]["share"] == 1.0 and groups["all"]["steps"] == 21 - 2  # the reset frame + 40 env steps / 2
+    assert groups["in frame"]["steps"] + groups["out"]["steps"] == groups["all"]["steps"]
+    assert 0.0 <= row["cart_at_edge"] <= 1.0 and len(row["returns"]) == 1
+
+
 def test_bench_agent_times_each_infonce_candidate_set_side_by_side(scripts, capsys, monkeypatch):
     """One row per (method, negatives) for methods with InfoNCE terms, one for Dreamer; ratios to the first."""
     bench = scripts("bench_agent")

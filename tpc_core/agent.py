@@ -176,12 +176,11 @@ class Agent(nn.Module):
         self._build_behavior()
         if m.init == "glorot":  # the whole agent at once, in the order its parts were made (as every run so far)
             glorot_init(self)
-        for kind, head in ((m.reward_head, self.wm.reward), (m.value_head, self.value)):
-            if kind == "twohot":  # DreamerV3: a two-hot head starts at zero logits (a flat prediction of 0)
-                _zero_last(head)
+        if m.reward_head == "twohot":
+            _zero_last(self.wm.reward)
+        self._finish_critic()
         if self.precision.channels_last:
             self.wm.to(memory_format=torch.channels_last)
-        self.target_value = copy.deepcopy(self.value).requires_grad_(False)
         self.to(device)
         self.optims = {"model": torch.optim.Adam(self.wm.parameters(), lr=t.model_lr, eps=t.adam_eps)}
         self._behavior_optims()
@@ -199,6 +198,12 @@ class Agent(nn.Module):
         self.return_scale = (behavior.PercentileScale(self.cfg.behavior.return_norm_decay)
                              if self.cfg.behavior.return_norm == "percentile" else None)
 
+    def _finish_critic(self) -> None:
+        """A two-hot critic at zero logits, and the target critic as a copy of the critic."""
+        if self.cfg.model.value_head == "twohot":
+            _zero_last(self.value)
+        self.target_value = copy.deepcopy(self.value).requires_grad_(False)
+
     def _behavior_optims(self) -> None:
         t = self.cfg.train
         self.optims["actor"] = torch.optim.Adam(self.actor.parameters(), lr=t.actor_lr, eps=t.adam_eps)
@@ -207,17 +212,13 @@ class Agent(nn.Module):
     def reset_behavior(self) -> None:
         """``behavior.reset_every`` (Nikishin et al. 2022, against the primacy bias): a fresh actor, critic, target
         critic, return scale and their optimisers, initialised as at the start; the world model is kept."""
-        m, device = self.cfg.model, self.device
+        device = self.device
         self._build_behavior()
-        if m.init == "glorot":
+        if self.cfg.model.init == "glorot":
             glorot_init(self.actor)
             glorot_init(self.value)
-        if m.value_head == "twohot":
-            _zero_last(self.value)
-        self.target_value = copy.deepcopy(self.value).requires_grad_(False)
-        for net in (self.actor, self.value, self.target_value, self.return_scale):
-            if net is not None:
-                net.to(device)
+        self._finish_critic()
+        self.to(device)  # the new parts; the world model is there already
         self._behavior_optims()
 
     @property

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tpc_core.agent import head_mean
 from tpc_core.analysis.rollouts import collect_rollouts
 from tpc_core.analysis.state_probe import state_targets
 from tpc_core.checkpoint import load_agent
@@ -84,7 +83,7 @@ def main() -> None:
         ro = collect_rollouts(agent, agent.cfg.env, args.episodes, background=args.background, seed=args.seed)
         with torch.no_grad():
             feat = torch.as_tensor(ro.latents.feat(), dtype=torch.float32)
-            pred = head_mean(agent.wm.reward(feat), agent.cfg.model.reward_head).numpy()
+            pred = agent.wm.reward_mean(feat).numpy()
         cut = slice(args.burn_in, None)
         seen = in_frame(ro.masks, args.visible)[:, cut]
         groups = {"all": np.ones_like(seen), "in frame": seen, "out": ~seen}

@@ -438,7 +438,6 @@ def test_the_stored_old_preset_curves_are_the_shipped_checkpoints():
         assert record == json.loads(json.dumps(fresh[k])), record["checkpoints"]
 
 
-
 def test_stored_old_preset_curves_still_match_after_a_config_field_is_added(tmp_path):
     """A file written before a field existed (here: without behavior.reset_every, as assets/curves/cpu_v1.json
     was) keys its settings as the cards of today read: the field at its default."""

@@ -41,29 +41,57 @@ def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
         assert cfg.model.reward_head == "gaussian" and cfg.model.value_head == "mse"
 
 
-def test_the_cpu_preset_is_cpu_v1_with_the_screens_changes_and_the_old_checkpoints_are_cpu_v1_runs():
-    """``cpu`` differs from ``cpu_v1`` (the preset of every checkpoint before issue 41) in the changes the
-    competent-agents screen kept, and nowhere else; a shipped checkpoint (its card, of version 4, says "cpu")
-    reads as a ``cpu_v1`` run, the setting that sweeps/shipped.toml builds."""
+def _changed(preset: str, base: str, method: str) -> dict[str, tuple]:
+    """The dotted config fields in which ``preset`` differs from ``base`` for ``method``: (new, old) values."""
+    new, old = flatten(to_dict(make_config(preset, method))), flatten(to_dict(make_config(base, method)))
+    return {k: (new[k], old[k]) for k in new if new[k] != old[k]}
+
+
+def test_each_cpu_preset_is_its_predecessor_with_the_screens_changes_and_nothing_else():
+    """``cpu_v2`` is ``cpu_v1`` (the preset of every checkpoint before issue 41) with the changes the screen's first
+    two stages kept; ``cpu`` is ``cpu_v2`` with DreamerV2's actor as it collects (the third stage's)."""
+    for method in set(METHODS) - set(MODEL_FREE):
+        v2 = _changed("cpu_v2", "cpu_v1", method)
+        assert {k: v[0] for k, v in v2.items()} == {
+            "preset": "cpu_v2", "model.reward_head": "twohot", "model.value_head": "twohot",
+            "model.norm_act": "ln_silu", "model.gru": "ln_gru", "behavior.critic_ema": 0.02,
+            "behavior.critic_reg": 1.0, "train.eval_episodes": 5}, method
+        v3 = _changed("cpu", "cpu_v2", method)
+        assert {k: v[0] for k, v in v3.items()} == {
+            "preset": "cpu", "model.actor_dist": "trunc_normal", "behavior.collect": "sample",
+            "behavior.expl_noise": 0.0}, method
+        assert v3["behavior.collect"][1] == "mode" and v3["behavior.expl_noise"][1] == 0.3
+
+
+def test_the_old_checkpoints_read_as_runs_of_the_preset_they_trained_on():
+    """A shipped checkpoint whose card (version 4) says "cpu" reads as a ``cpu_v1`` run, the setting that
+    sweeps/shipped.toml builds; one whose card (version 5) says "cpu" reads as a ``cpu_v2`` run, the setting its
+    stored config holds (the competent preset's first confirmation runs)."""
+    from tpc_core.card import CARD_VERSION
     from tpc_core.checkpoint import read_card
     from tpc_core.sweep_file import load_sweep
 
-    for method in set(METHODS) - set(MODEL_FREE):
-        new, old = flatten(to_dict(make_config("cpu", method))), flatten(to_dict(make_config("cpu_v1", method)))
-        assert {k for k in new if new[k] != old[k]} == {"preset", "model.reward_head", "model.value_head",
-                                                         "model.norm_act", "model.gru",
-                                                         "behavior.critic_ema", "behavior.critic_reg",
-                                                         "train.eval_episodes"}, method
-        assert new["model.norm_act"] == "ln_silu" and new["model.gru"] == "ln_gru"
-        assert new["model.reward_head"] == new["model.value_head"] == "twohot" and new["train.eval_episodes"] == 5
-        assert new["behavior.critic_ema"] == 0.02 and new["behavior.critic_reg"] == 1.0
     root = Path(__file__).resolve().parent.parent
     runs = [r for r in load_sweep(root / "sweeps" / "shipped.toml").runs if r.replay is None]
     assert runs
     for run in runs:
         card = read_card(root / run.export)
-        assert card.version == 5 and card.preset == card.config["preset"] == run.config.preset == "cpu_v1"
+        assert card.version == CARD_VERSION and card.preset == card.config["preset"] == run.config.preset == "cpu_v1"
         assert setting(card.config) == setting(to_dict(run.config)), run.name
+    agents = [p for p in sorted((root / "checkpoints").rglob("*.safetensors")) if ".probe-" not in p.name]
+    v2_runs = [p for p in agents if read_card(p).preset == "cpu_v2"]
+    assert v2_runs  # the first confirmation runs (checkpoints/study)
+    for path in v2_runs:
+        card = read_card(path)
+        assert card.config["preset"] == "cpu_v2"
+        assert setting(card.config) == setting(to_dict(make_config("cpu_v2", card.method, **_as_changes(card)))), path
+
+
+def _as_changes(card) -> dict:
+    """The run-specific fields of a card's config (task, background, seed, reward weight) as make_config changes."""
+    env, train = card.config["env"], card.config["train"]
+    return {"env": {"task": env["task"], "background": env["background"]}, "train": {"seed": train["seed"]},
+            "objective": {"scales": card.config["objective"]["scales"]}}
 
 
 def test_truncated_normal_stays_in_bounds_integrates_to_one_and_has_the_closed_form_mean():

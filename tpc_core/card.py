@@ -5,7 +5,8 @@ Version 1 cards (plain dicts, before this class) read as the current version: ``
 derived from their ``replay_provenance`` (a run trained only on episodes given in advance, with no behaviour
 learning). Version 3 adds ``history``: the objective's terms and their bounds over training (cards before it have
 none; since 2026-12-18 also the actor's saturation diagnostics). Version 4 adds ``machines``: the CPU (or
-device), threads and precision of each (re)start of the run.
+device), threads and precision of each (re)start of the run. Versions 5 and 6 rename presets
+(``RENAMED_PRESETS``).
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CARD_VERSION = 5
-#: Presets renamed since a card version: cards before version 5 called the first cpu preset ``cpu`` (issue 41
-#: gave that name to the competent preset and the old one the name ``cpu_v1``).
-RENAMED_PRESETS = {5: {"cpu": "cpu_v1"}}
+CARD_VERSION = 6
+#: Presets renamed since a card version, applied in order: cards before version 5 called the first cpu preset
+#: ``cpu`` (issue 41 gave that name to the competent preset and the old one the name ``cpu_v1``); cards of
+#: version 5 called the competent preset's second version ``cpu`` (now ``cpu_v2``; the screen's third stage
+#: changed ``cpu`` again).
+RENAMED_PRESETS = {5: {"cpu": "cpu_v1"}, 6: {"cpu": "cpu_v2"}}
 #: What a card keeps of a run's ``metrics.jsonl`` (:func:`history_from_metrics`): every logged key with one of
 #: these prefixes (the objective's terms ``term/*`` beside their bounds ``bound/*``, and the actor's saturation
 #: diagnostics ``actor/*``, so that a policy stuck at the squash's ends shows in a shipped card) and these keys.

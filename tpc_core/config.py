@@ -305,9 +305,10 @@ def _cpu_v1() -> Config:
     )
 
 
-def _cpu() -> Config:
-    """The default on 2 CPU cores: ``cpu_v1`` with the changes the competent-agents screen kept (issue 41;
-    docs/EXPERIMENTS.md, "Competent agents at CPU scale"), shared by every world-model method:
+def _cpu_v2() -> Config:
+    """The competent-agents screen's second preset (issue 41; docs/EXPERIMENTS.md, "Competent agents at CPU
+    scale"): ``cpu_v1`` with the changes its first two stages kept, shared by every world-model method. Called
+    ``cpu`` from 2026-12-19 until the third stage kept DreamerV2's actor; the third stage's baseline.
 
     - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
       seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1), and both
@@ -321,13 +322,30 @@ def _cpu() -> Config:
     - 5 evaluation episodes per 10k env steps (``train.eval_episodes``; 1 before): one episode's return moved by
       up to 170 between neighbouring evaluations, so a curve of single episodes could not be trusted.
 
-    Measured and not kept: DreamerV2's truncated-Normal actor, a 5-step horizon, DreamerV3's return
-    normalisation, KL balancing with free nats, 100 world-model-only updates after prefill; DreamerV2's replay
-    (16 x 50, 100 updates per episode) and imagination from every posterior state were over the wall-time budget.
+    Measured and not kept: DreamerV2's truncated-Normal actor collecting its mode, a 5-step horizon, DreamerV3's
+    return normalisation, KL balancing with free nats, 100 world-model-only updates after prefill; DreamerV2's
+    replay (16 x 50, 100 updates per episode) and imagination from every posterior state were over the wall-time
+    budget.
     """
     model = {"reward_head": "twohot", "value_head": "twohot", "norm_act": "ln_silu", "gru": "ln_gru"}
-    return replace(_cpu_v1(), preset="cpu", model=model, behavior={"critic_ema": 0.02, "critic_reg": 1.0},
+    return replace(_cpu_v1(), preset="cpu_v2", model=model, behavior={"critic_ema": 0.02, "critic_reg": 1.0},
                    train={"eval_episodes": 5})
+
+
+def _cpu() -> Config:
+    """The default on 2 CPU cores: ``cpu_v2`` with the change the screen's third stage kept (issue 41;
+    docs/EXPERIMENTS.md, "Competent agents at CPU scale"), shared by every world-model method:
+
+    - DreamerV2's actor as it collects: a Normal truncated to [-1, 1] (``model.actor_dist`` trunc_normal) whose
+      samples are the collecting actions, with no added noise (``behavior.collect`` sample,
+      ``behavior.expl_noise`` 0). At 50k env steps: TPC SCORES_TPC against the baseline's BASE_TPC; Dreamer
+      SCORES_DREAMER against BASE_DREAMER.
+
+    Measured in the third stage and not kept: the old MSE critic, a 3x entropy bonus (below the baseline's
+    seed 1 on TPC); a reset of the behaviour learner at 50k env steps (n = 1, no gain).
+    """
+    return replace(_cpu_v2(), preset="cpu", model={"actor_dist": "trunc_normal"},
+                   behavior={"collect": "sample", "expl_noise": 0.0})
 
 
 def _debug() -> Config:
@@ -343,10 +361,11 @@ def _debug() -> Config:
     )
 
 
-#: ``cpu_v1`` reproduces the checkpoints trained before the competent preset (their cards store every value too).
-PRESETS = {"paper": _paper, "cpu": _cpu, "cpu_v1": _cpu_v1, "debug": _debug}
+#: ``cpu_v1`` reproduces the checkpoints trained before the competent preset, ``cpu_v2`` those of its second
+#: version (their cards store every value too).
+PRESETS = {"paper": _paper, "cpu": _cpu, "cpu_v2": _cpu_v2, "cpu_v1": _cpu_v1, "debug": _debug}
 #: A preset that shares another's method-specific sizes (Dreamer's batch, the model-free recipes).
-_SIZES_OF = {"cpu_v1": "cpu"}
+_SIZES_OF = {"cpu_v1": "cpu", "cpu_v2": "cpu"}
 
 #: Dreamer's batch: 50 x 50 as published (TPC 250 x 50). On 2 CPU cores its decoder makes an update ~2.6x a TPC
 #: update at batch 32 (1.00 s vs 0.38 s); at 16 x 32 it is 0.51 s, so 100k env steps fit in ~62 min

@@ -71,14 +71,14 @@ def test_rewrite_block_replaces_only_its_block(scripts, tmp_path):
 
 def _ship(folder: Path, name: str, method: str, background: str, final: float, reward: float = 1.0,
           provenance: dict | None = None, negatives: str = "step", clips: str | None = None,
-          task: str = "cartpole_swingup") -> None:
+          task: str = "cartpole_swingup", preset: str | None = None) -> None:
     cfg = make_config("debug", method)
     agent = checkpoint.build(cfg, 1)  # a world-model agent, or CURL's and DBC's SAC agent
     objective = {"name": cfg.objective.name, "scales": {"reward": reward}, "negatives": negatives}
     config = {"objective": objective, **({"env": {"clips": clips}} if clips else {})}
     card = {"method": method, "task": task, "background": background, "seed": 0,
             "eval": [{"env_steps": 100_000, "return_mean": final}],
-            "config": config, "replay_provenance": provenance}
+            "config": config, "replay_provenance": provenance, **({"preset": preset} if preset else {})}
     checkpoint.save(folder / f"{name}.safetensors", agent, card, optimizer=False, half=True)
 
 
@@ -687,7 +687,8 @@ def test_the_dial_shift_is_measured_once_per_file(tmp_path):
 
 def test_the_competent_targets_read_ten_episode_evaluations_per_seed(tmp_path):
     """Issue 41's targets: 3 seeds per method with a >= 10-episode evaluation each, mean >= 450, none below 300;
-    the card's short evaluations do not count; the checks stand beside the old preset's runs."""
+    the card's short evaluations do not count; a run of an earlier version of the preset does not count; the checks
+    stand beside the old preset's runs."""
     from tpc_core.analysis.cache import checkpoint_hash
     from tpc_core.results import targets as tg
     from tpc_core.results.evaluation import key_of
@@ -696,6 +697,7 @@ def test_the_competent_targets_read_ten_episode_evaluations_per_seed(tmp_path):
     results = {}
 
     def ship(folder, name, method, final, episodes=10, **kw):
+        kw.setdefault("preset", "cpu" if folder == new else "cpu_v1")
         _ship(folder, name, method, kw.pop("background", "none"), final, negatives="batch", **kw)
         path = folder / f"{name}.safetensors"
         if episodes:
@@ -708,6 +710,7 @@ def test_the_competent_targets_read_ten_episode_evaluations_per_seed(tmp_path):
     ship(new, "dreamer_s0", "dreamer", 460.0)
     ship(new, "dreamer_s1", "dreamer", 290.0)
     ship(new, "dreamer_s2", "dreamer", 900.0, episodes=0)  # only the card's one-episode evaluation
+    ship(new, "tpc_v2_s0", "tpc", 100.0, preset="cpu_v2")  # the preset's previous version: left out
     ship(new, "tpc_cheetah", "tpc", 200.0, task="cheetah_run", clips="natural")
     ship(old, "tpc_cheetah", "tpc", 85.0, task="cheetah_run", clips="natural")
     ship(old, "tpc_video", "tpc", 140.0, background="video", reward=1000.0, clips="natural")
@@ -725,3 +728,4 @@ def test_the_competent_targets_read_ten_episode_evaluations_per_seed(tmp_path):
     assert video[1:] == ("not trained yet", "140.0 (n=1, 10 episodes each)")
     text = tg.markdown(new, old, results)
     assert "| tpc: mean >= 450 over 3 seeds, none below 300 | 460.0 +- " in text and "| tpc_s0 | 0.00 h |" in text
+    assert "tpc_v2_s0" not in text

@@ -83,11 +83,11 @@ BATCH_ROW = "the same, TPC and SPC with InfoNCE negatives from the whole batch (
 
 
 def final_returns(folder: Path, results: dict[str, dict] | None = None, task: str = "cartpole_swingup",
-                  reward_scale: float = 1.0, negatives: str = "step", clips: str = "legacy", split: str | None = None
-                  ) -> dict[tuple[str, str], list[tuple[float, int]]]:
+                  reward_scale: float = 1.0, negatives: str = "step", clips: str = "legacy", split: str | None = None,
+                  preset: str | None = None) -> dict[tuple[str, str], list[tuple[float, int]]]:
     """``{(method, background): [(return, episodes) per seed]}`` of the comparable runs in ``folder`` trained
-    with reward weight ``reward_scale``, on the clip set ``clips`` (where the background shows clips) and, for
-    TPC and SPC, InfoNCE candidates ``negatives``: the many-episode evaluation of
+    with reward weight ``reward_scale``, on the clip set ``clips`` (where the background shows clips), for
+    TPC and SPC with InfoNCE candidates ``negatives``, and on ``preset`` where given: the many-episode evaluation of
     ``scripts/evaluate_checkpoints.py`` where ``results`` holds one for that very file (on ``split`` when given:
     runs without that split evaluated are left out), else the card's final (one-episode) evaluation."""
     out: dict[tuple[str, str], list[tuple[float, int]]] = {}
@@ -98,7 +98,7 @@ def final_returns(folder: Path, results: dict[str, dict] | None = None, task: st
             continue
         scales = card.config.get("objective", {}).get("scales", {})
         env = card.config.get("env", {})
-        if (card.task != task or card.world_model_only or not card.eval
+        if (card.task != task or card.world_model_only or not card.eval or preset not in (None, card.preset)
                 or scales.get("reward", 1.0) != reward_scale or negatives_of(card) not in (None, negatives)
                 or (card.background in CLIP_BACKGROUNDS and not env.get("video_dir")
                     and env.get("clips", "legacy") != clips)):

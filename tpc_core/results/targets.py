@@ -30,6 +30,9 @@ from .claims import CORPUS, PAPER_VIDEO_REWARD, _stat, final_returns
 from .evaluation import RESULTS, comparable, load_results
 
 ROOT = Path(__file__).resolve().parents[2]
+#: The preset whose runs the targets read: a run of ``new`` trained with an earlier version of it (a card naming
+#: ``cpu_v2``, say) is left out.
+PRESET = "cpu"
 TARGET, FLOOR, STRETCH, SEEDS = 450.0, 300.0, 600.0, 3
 #: Episodes an evaluation needs before its mean counts towards a target (the card's 5-episode ones do not).
 EPISODES = 10
@@ -73,8 +76,8 @@ class Target:
 
 def targets(new: Path, results: dict[str, dict]) -> list[Target]:
     """TPC's and Dreamer's target rows from the runs of ``new`` on cartpole_swingup, standard background (TPC's
-    with the ``cpu`` preset's InfoNCE candidates)."""
-    runs = final_returns(new, results, negatives=make_config("cpu", "tpc").objective.negatives)
+    with the ``cpu`` preset's InfoNCE candidates; runs of :data:`PRESET` only)."""
+    runs = final_returns(new, results, negatives=make_config(PRESET, "tpc").objective.negatives, preset=PRESET)
     out = []
     for method in ("tpc", "dreamer"):
         seeds = runs.get((method, "none"), [])
@@ -83,22 +86,26 @@ def targets(new: Path, results: dict[str, dict]) -> list[Target]:
 
 
 def checks(new: Path, old: Path, results: dict[str, dict]) -> list[tuple[str, str, str]]:
-    """``[(setting, new preset's return, old preset's return)]`` for each of :data:`CHECKS`."""
+    """``[(setting, new preset's return, old preset's return)]`` for each of :data:`CHECKS` (the new one from the
+    runs of :data:`PRESET` in ``new``)."""
     rows = []
     for label, (kw, key) in CHECKS.items():
-        got = [_stat(final_returns(folder, results, **kw).get(key)) for folder in (new, old)]
+        got = [_stat(final_returns(folder, results, preset=preset, **kw).get(key))
+               for folder, preset in ((new, PRESET), (old, None))]
         rows.append((label, *got))
     return rows
 
 
 def wall_times(new: Path) -> list[tuple[str, float, int, str]]:
-    """``[(run, wall time h, env steps, CPU)]`` of every run of ``new`` (its card's wall time, the machine(s)
-    it trained on)."""
+    """``[(run, wall time h, env steps, CPU)]`` of every run of :data:`PRESET` in ``new`` (its card's wall time,
+    the machine(s) it trained on)."""
     out = []
     for path in comparable(new):
         try:
             card = read_card(path)
         except CheckpointError:
+            continue
+        if card.preset != PRESET:
             continue
         out.append((path.stem, card.wall_time_s / 3600, card.env_steps, machine_summary(card)))
     return out

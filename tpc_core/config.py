@@ -308,7 +308,7 @@ def _cpu_v1() -> Config:
 def _cpu_v2() -> Config:
     """The competent-agents screen's second preset (issue 41; docs/EXPERIMENTS.md, "Competent agents at CPU
     scale"): ``cpu_v1`` with the changes its first two stages kept, shared by every world-model method. Called
-    ``cpu`` from 2026-12-19 until the third stage kept DreamerV2's actor; the third stage's baseline.
+    ``cpu`` until the third stage kept DreamerV2's actor; the third stage's baseline.
 
     - symlog two-hot reward and value heads (DreamerV3; ``model.reward_head``, ``model.value_head``): both TPC
       seeds above the old preset's better seed at 50k env steps (211.7, 238.4 against 170.2, 81.1), and both

@@ -339,8 +339,8 @@ def _cpu() -> Config:
     - DreamerV2's actor as it collects: a Normal truncated to [-1, 1] (``model.actor_dist`` trunc_normal) whose
       samples are the collecting actions, with no added noise (``behavior.collect`` sample,
       ``behavior.expl_noise`` 0). Screen scores at 50k env steps: both TPC seeds above ``cpu_v2``'s better seed
-      (225.1, 207.8 against 166.8, 118.9), Dreamer's seed 0 above its better seed (166.0 against 124.3, 58.9);
-      wall time 1.01x on the same seed.
+      (225.0, 207.8 against 166.8, 118.9) and both Dreamer seeds (166.0, 147.6 against 124.3, 58.9); wall time
+      1.01x (TPC) and 1.04x (Dreamer) on the same seed.
 
     Measured in the third stage and not kept: the old MSE critic, a 3x entropy bonus (below the baseline's
     seed 1 on TPC); a reset of the behaviour learner at 50k env steps (n = 1, no gain).

@@ -166,3 +166,17 @@ def test_a_frozen_world_model_stays_fixed_while_the_behaviour_learns(tmp_path):
             train(other, tmp_path / f"bad_{method}_{len(changes)}_{message[:5]}", progress=False, tensorboard=False)
     with pytest.raises(ValueError, match="needs a world model"):
         make_config("debug", "curl", train={"frozen_model": str(source)})
+
+
+def test_print_config_needs_no_run_folder_and_a_run_needs_one(capsys):
+    """``--print-config`` prints the resolved preset (README: "--print-config shows them") without ``--out``;
+    training without ``--out`` is a usage error."""
+    from tpc_core.train import main
+
+    main(["--preset", "cpu", "--method", "tpc", "--print-config"])
+    cfg = json.loads(capsys.readouterr().out)
+    assert cfg["preset"] == "cpu" and cfg["model"]["actor_dist"] == "trunc_normal"
+    assert cfg["behavior"]["collect"] == "sample" and cfg["behavior"]["expl_noise"] == 0.0
+    with pytest.raises(SystemExit) as e:
+        main(["--preset", "debug"])
+    assert e.value.code == 2 and "--out" in capsys.readouterr().err

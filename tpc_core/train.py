@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--background", help="Shortcut for --env.background.")
     p.add_argument("--seed", type=int, help="Shortcut for --train.seed.")
     p.add_argument("--steps", type=int, help="Shortcut for --train.steps (env steps).")
-    p.add_argument("--out", required=True, help="Run directory (checkpoint, replay, metrics, tb/).")
+    p.add_argument("--out", help="Run directory (checkpoint, replay, metrics, tb/); needed unless --print-config.")
     p.add_argument("--no-progress", action="store_true", help="No progress bar.")
     p.add_argument("--no-tensorboard", action="store_true", help="Metrics to JSONL only.")
     p.add_argument("--print-config", action="store_true", help="Print the resolved config as JSON and exit.")
@@ -275,6 +275,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.print_config:
         print(json.dumps(to_dict(cfg), indent=2))
         return
+    if not args.out:
+        parser.error("the following arguments are required: --out")
     command = "python -m tpc_core.train " + shlex.join(argv)
     card = train(cfg, args.out, progress=not args.no_progress, tensorboard=not args.no_tensorboard,
                  command=command)

@@ -41,26 +41,22 @@ def test_the_paper_preset_is_unchanged_and_the_new_options_are_off_in_it():
         assert cfg.model.reward_head == "gaussian" and cfg.model.value_head == "mse"
 
 
-def _changed(preset: str, base: str, method: str) -> dict[str, tuple]:
-    """The dotted config fields in which ``preset`` differs from ``base`` for ``method``: (new, old) values."""
-    new, old = flatten(to_dict(make_config(preset, method))), flatten(to_dict(make_config(base, method)))
-    return {k: (new[k], old[k]) for k in new if new[k] != old[k]}
-
-
 def test_each_cpu_preset_is_its_predecessor_with_the_screens_changes_and_nothing_else():
     """``cpu_v2`` is ``cpu_v1`` (the preset of every checkpoint before issue 41) with the changes the screen's first
     two stages kept; ``cpu`` is ``cpu_v2`` with DreamerV2's actor as it collects (the third stage's)."""
+    from tpc_core.results.preset_curves import preset_changes
+
     for method in set(METHODS) - set(MODEL_FREE):
-        v2 = _changed("cpu_v2", "cpu_v1", method)
-        assert {k: v[0] for k, v in v2.items()} == {
-            "preset": "cpu_v2", "model.reward_head": "twohot", "model.value_head": "twohot",
+        v2, v3 = (flatten(to_dict(make_config(p, method))) for p in ("cpu_v2", "cpu"))
+        assert v2["preset"] == "cpu_v2" and v3["preset"] == "cpu"
+        assert {k: v2[k] for k in preset_changes(method, "cpu_v1", "cpu_v2")} == {
+            "model.reward_head": "twohot", "model.value_head": "twohot",
             "model.norm_act": "ln_silu", "model.gru": "ln_gru", "behavior.critic_ema": 0.02,
             "behavior.critic_reg": 1.0, "train.eval_episodes": 5}, method
-        v3 = _changed("cpu", "cpu_v2", method)
-        assert {k: v[0] for k, v in v3.items()} == {
-            "preset": "cpu", "model.actor_dist": "trunc_normal", "behavior.collect": "sample",
-            "behavior.expl_noise": 0.0}, method
-        assert v3["behavior.collect"][1] == "mode" and v3["behavior.expl_noise"][1] == 0.3
+        old = preset_changes(method, "cpu_v2", "cpu")
+        assert {k: v3[k] for k in old} == {
+            "model.actor_dist": "trunc_normal", "behavior.collect": "sample", "behavior.expl_noise": 0.0}, method
+        assert old["behavior.collect"] == "mode" and old["behavior.expl_noise"] == 0.3
 
 
 def test_the_old_checkpoints_read_as_runs_of_the_preset_they_trained_on():
